@@ -1,0 +1,72 @@
+world:
+  box_size: 1.0
+  wall_height: 0.2
+  gravity: 9.81
+  physics_hz: 240
+  radii:
+  - 0.04
+  - 0.07
+  - 0.09
+  masses:
+  - 0.2
+  - 0.4
+  - 0.6
+  rolling_frictions:
+  - 0.0001
+  - 0.01
+  palette:
+  - - 0.729
+    - 0.298
+    - 0.251
+  - - 0.271
+    - 0.753
+    - 0.592
+  - - 0.341
+    - 0.204
+    - 0.522
+  - - 0.659
+    - 0.682
+    - 0.243
+  - - 0.533
+    - 0.455
+    - 0.851
+  - - 0.412
+    - 0.627
+    - 0.314
+  - - 0.745
+    - 0.392
+    - 0.698
+  - - 0.737
+    - 0.49
+    - 0.212
+  lateral_friction: 0.5
+  spinning_friction: 0.001
+  restitution: 0.9
+  fixed_radius_index: 1
+  fixed_mass_index: 1
+  fixed_color_index: 0
+camera:
+  width: 256
+  height: 256
+  distance: 10.0
+  sphere_segments: 32
+seed: 0
+grid:
+  settings:
+  - mass
+  - friction
+  - material
+  - mass_friction
+generate:
+  num_balls: 3
+  fps: 30
+  duration_s: 2.0
+  max_speed: 2.5
+  initial_spin: zero
+  sims:
+    train: 100
+    val: 20
+    test: 40
+parallel:
+  n_jobs: 2
+  backend: loky

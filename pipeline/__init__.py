@@ -1,0 +1,1 @@
+"""Visual de-animation of spheres: the library behind the DVC stages."""

@@ -1,0 +1,199 @@
+"""The one physics-world builder: box, spheres with their dynamics, state reset, stepping, rendering.
+
+The generator and the predictor both build their worlds here, so a rollout from the
+true state follows the generated trajectory.
+
+Bullet combines the two bodies' coefficients at a contact: rolling and spinning
+friction as a.rolling * b.lateral + a.lateral * b.rolling, lateral friction and
+restitution as products. The floor and walls therefore get lateral friction 1 and
+rolling/spinning friction 0, and the walls restitution 1, so that each sphere's
+own coefficients are the effective ones against the box (the floor's restitution
+is 0: spheres rest on it). Bullet's default damping (0.04) is switched off.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from pipeline.camera import Camera
+
+STATE_COLUMNS = [
+    "pose_x", "pose_y", "pose_z",
+    "orn_x", "orn_y", "orn_z", "orn_w",
+    "vel_lin_x", "vel_lin_y", "vel_lin_z",
+    "vel_ang_x", "vel_ang_y", "vel_ang_z",
+]
+
+
+@dataclass(frozen=True)
+class Ball:
+    label: int
+    color: tuple[float, float, float]
+    radius: float
+    mass: float
+    rolling_friction: float
+    lateral_friction: float
+    spinning_friction: float
+    restitution: float
+
+    def to_json(self) -> dict:
+        return {
+            "label": self.label,
+            "color": list(self.color),
+            "radius": self.radius,
+            "mass": self.mass,
+            "rolling_friction": self.rolling_friction,
+            "lateral_friction": self.lateral_friction,
+            "spinning_friction": self.spinning_friction,
+            "restitution": self.restitution,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Ball":
+        return cls(
+            label=int(d["label"]),
+            color=tuple(float(c) for c in d["color"]),
+            radius=float(d["radius"]),
+            mass=float(d["mass"]),
+            rolling_friction=float(d["rolling_friction"]),
+            lateral_friction=float(d["lateral_friction"]),
+            spinning_friction=float(d["spinning_friction"]),
+            restitution=float(d["restitution"]),
+        )
+
+
+def rolling_spin(velocity: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
+    """Angular velocity of rolling without slipping on the floor: omega = z x v / r."""
+    velocity = np.asarray(velocity, dtype=float)
+    radius = np.asarray(radius, dtype=float)
+    return np.stack(
+        [-velocity[..., 1] / radius, velocity[..., 0] / radius, np.zeros(velocity.shape[:-1])], axis=-1
+    )
+
+
+def _sphere_mesh(radius: float, segments: int) -> tuple[list, list]:
+    """A UV sphere: PyBullet's built-in sphere is so coarse that its silhouette is ~4% small."""
+    rings = max(segments // 2, 2)
+    vertices = []
+    for i in range(rings + 1):
+        theta = math.pi * i / rings
+        for j in range(segments):
+            phi = 2.0 * math.pi * j / segments
+            vertices.append(
+                [radius * math.sin(theta) * math.cos(phi), radius * math.sin(theta) * math.sin(phi), radius * math.cos(theta)]
+            )
+    indices = []
+    for i in range(rings):
+        for j in range(segments):
+            a, b = i * segments + j, i * segments + (j + 1) % segments
+            c, d = a + segments, b + segments
+            indices += [a, c, b, b, c, d]
+    return vertices, indices
+
+
+class World:
+    """A PyBullet world of its own (DIRECT client): deterministic regardless of what else runs."""
+
+    def __init__(self, world: dict, camera: Camera, balls: list[Ball], fps: int, sphere_segments: int = 32):
+        self.camera = camera
+        self.balls = list(balls)
+        self.fps = int(fps)
+        self.substeps = int(world["physics_hz"]) // self.fps
+        self.client = p.connect(p.DIRECT)
+        c = self.client
+        p.setGravity(0, 0, -float(world["gravity"]), physicsClientId=c)
+        p.setTimeStep(1.0 / float(world["physics_hz"]), physicsClientId=c)
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=c)
+
+        half = float(world["box_size"]) / 2.0
+        wall_h = float(world["wall_height"])
+        thick = 0.05
+        # The floor and walls have no visual shape: the camera sees only the spheres
+        # on the renderer's white background (a floor covering the frame costs
+        # TinyRenderer ~10 ms a frame; the spheres cost ~2 ms).
+        parts = [([half + thick, half + thick, thick], [0, 0, -thick], 0.0)]
+        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            ext = [thick, half + 2 * thick, wall_h / 2] if sx else [half + 2 * thick, thick, wall_h / 2]
+            parts.append((ext, [sx * (half + thick), sy * (half + thick), wall_h / 2], 1.0))
+        for ext, pos, restitution in parts:
+            shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=ext, physicsClientId=c)
+            body = p.createMultiBody(0, shape, -1, pos, physicsClientId=c)
+            p.changeDynamics(
+                body, -1, lateralFriction=1.0, rollingFriction=0.0, spinningFriction=0.0,
+                restitution=restitution, physicsClientId=c,
+            )
+
+        self.ids = []
+        for ball in self.balls:
+            col = p.createCollisionShape(p.GEOM_SPHERE, radius=ball.radius, physicsClientId=c)
+            verts, idx = _sphere_mesh(ball.radius, sphere_segments)
+            vis = p.createVisualShape(
+                p.GEOM_MESH, vertices=verts, indices=idx, rgbaColor=[*ball.color, 1.0], physicsClientId=c
+            )
+            body = p.createMultiBody(ball.mass, col, vis, [0, 0, ball.radius], physicsClientId=c)
+            p.changeDynamics(
+                body, -1,
+                lateralFriction=ball.lateral_friction,
+                rollingFriction=ball.rolling_friction,
+                spinningFriction=ball.spinning_friction,
+                restitution=ball.restitution,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                physicsClientId=c,
+            )
+            self.ids.append(body)
+
+    def reset(self, positions, velocities, angular_velocities=None, orientations=None) -> None:
+        """Place every sphere: positions (n, 3), linear (n, 3) and angular (n, 3) velocities."""
+        n = len(self.ids)
+        positions = np.asarray(positions, dtype=float).reshape(n, 3)
+        velocities = np.asarray(velocities, dtype=float).reshape(n, 3)
+        spins = np.zeros((n, 3)) if angular_velocities is None else np.asarray(angular_velocities, dtype=float).reshape(n, 3)
+        orns = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if orientations is None else np.asarray(orientations, dtype=float)
+        for body, pos, orn, vel, spin in zip(self.ids, positions, orns, velocities, spins):
+            p.resetBasePositionAndOrientation(body, pos.tolist(), orn.tolist(), physicsClientId=self.client)
+            p.resetBaseVelocity(body, vel.tolist(), spin.tolist(), physicsClientId=self.client)
+
+    def state(self) -> np.ndarray:
+        """(n, 13): position, orientation quaternion (x, y, z, w), linear, angular velocity."""
+        rows = []
+        for body in self.ids:
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            lin, ang = p.getBaseVelocity(body, physicsClientId=self.client)
+            rows.append([*pos, *orn, *lin, *ang])
+        return np.asarray(rows, dtype=float)
+
+    def step_frame(self) -> None:
+        """Advance one video frame (physics_hz / fps substeps)."""
+        for _ in range(self.substeps):
+            p.stepSimulation(physicsClientId=self.client)
+
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (H, W, 3) uint8 and instance mask (H, W) uint8: 0 background, i + 1 for ball i."""
+        cam = self.camera
+        _, _, rgba, _, seg = p.getCameraImage(
+            cam.width, cam.height, cam.view_matrix, cam.projection_matrix,
+            renderer=p.ER_TINY_RENDERER, shadow=0, lightDirection=[0.4, 0.6, 1.0],
+            physicsClientId=self.client,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[..., :3]
+        seg = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width)
+        mask = np.zeros(seg.shape, dtype=np.uint8)
+        for i, body in enumerate(self.ids):
+            mask[seg == body] = i + 1
+        return np.ascontiguousarray(rgb), mask
+
+    def close(self) -> None:
+        if self.client is not None:
+            p.disconnect(self.client)
+            self.client = None
+
+    def __enter__(self) -> "World":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
