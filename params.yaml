@@ -48,7 +48,7 @@ world:
 camera:
   width: 256
   height: 256
-  distance: 10.0
+  distance: 100.0
   sphere_segments: 32
 seed: 0
 grid:

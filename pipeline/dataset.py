@@ -24,7 +24,8 @@ from pipeline.errors import DataError
 from pipeline.physics import STATE_COLUMNS, Ball
 
 CSV_COLUMNS = ["timestep", *STATE_COLUMNS]
-PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+# Fast deflate with run-length matching: the frames are flat colour on white.
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
 
 
 def sim_name(index: int) -> str:
@@ -40,8 +41,8 @@ def sim_dirs(root: Path | str) -> list[Path]:
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
-    img = image[..., ::-1] if image.ndim == 3 else image  # RGB -> OpenCV's BGR
-    if not cv2.imwrite(str(path), np.ascontiguousarray(img), PNG_PARAMS):
+    img = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+    if not cv2.imwrite(str(path), img, PNG_PARAMS):
         raise DataError(f"{path}: could not write PNG")
 
 
@@ -51,7 +52,7 @@ def read_png(path: Path, color: bool) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DataError(f"{path}: corrupt or unreadable PNG")
-    return np.ascontiguousarray(img[..., ::-1]) if color else img
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if color else img
 
 
 def write_simulation(folder: Path, info: dict, states: np.ndarray, frames, masks) -> None:

@@ -14,10 +14,27 @@ is 0: spheres rest on it). Bullet's default damping (0.04) is switched off.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
-import pybullet as p
+
+
+def _import_pybullet():
+    """pybullet prints its build time on stderr when imported; keep stderr for our one error line."""
+    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 2)
+    try:
+        import pybullet
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+    return pybullet
+
+
+p = _import_pybullet()
 
 from pipeline.camera import Camera
 
@@ -112,16 +129,18 @@ class World:
         half = float(world["box_size"]) / 2.0
         wall_h = float(world["wall_height"])
         thick = 0.05
-        # The floor and walls have no visual shape: the camera sees only the spheres
-        # on the renderer's white background (a floor covering the frame costs
-        # TinyRenderer ~10 ms a frame; the spheres cost ~2 ms).
+        # The floor and walls are invisible (alpha 0): the camera sees only the spheres
+        # on the renderer's white background. A drawn floor costs TinyRenderer ~10 ms
+        # a frame against ~1.5 ms for the spheres, and a body without a visual shape
+        # is drawn from its collision shape, hence the transparent visual.
         parts = [([half + thick, half + thick, thick], [0, 0, -thick], 0.0)]
         for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             ext = [thick, half + 2 * thick, wall_h / 2] if sx else [half + 2 * thick, thick, wall_h / 2]
             parts.append((ext, [sx * (half + thick), sy * (half + thick), wall_h / 2], 1.0))
         for ext, pos, restitution in parts:
             shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=ext, physicsClientId=c)
-            body = p.createMultiBody(0, shape, -1, pos, physicsClientId=c)
+            hidden = p.createVisualShape(p.GEOM_BOX, halfExtents=ext, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+            body = p.createMultiBody(0, shape, hidden, pos, physicsClientId=c)
             p.changeDynamics(
                 body, -1, lateralFriction=1.0, rollingFriction=0.0, spinningFriction=0.0,
                 restitution=restitution, physicsClientId=c,
@@ -146,6 +165,8 @@ class World:
                 physicsClientId=c,
             )
             self.ids.append(body)
+        self._mask_lut = np.zeros(max(self.ids) + 2, dtype=np.uint8)
+        self._mask_lut[np.asarray(self.ids) + 1] = np.arange(1, len(self.ids) + 1)
 
     def reset(self, positions, velocities, angular_velocities=None, orientations=None) -> None:
         """Place every sphere: positions (n, 3), linear (n, 3) and angular (n, 3) velocities."""
@@ -180,12 +201,9 @@ class World:
             renderer=p.ER_TINY_RENDERER, shadow=0, lightDirection=[0.4, 0.6, 1.0],
             physicsClientId=self.client,
         )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[..., :3]
-        seg = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width)
-        mask = np.zeros(seg.shape, dtype=np.uint8)
-        for i, body in enumerate(self.ids):
-            mask[seg == body] = i + 1
-        return np.ascontiguousarray(rgb), mask
+        rgb = cv2.cvtColor(np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4), cv2.COLOR_RGBA2RGB)
+        # Segmentation holds body ids (-1 background): a lookup table maps them to i + 1.
+        return rgb, self._mask_lut[np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) + 1]
 
     def close(self) -> None:
         if self.client is not None:

@@ -3,5 +3,5 @@
 # silhouette is centred on its projected centre everywhere in the frame.
 width: 256
 height: 256
-distance: 10.0          # metres above the floor
+distance: 100.0         # metres above the floor: near-orthographic (0.57 deg field of view)
 sphere_segments: 32     # visual mesh tessellation (longitude); latitude is half
