@@ -19,3 +19,163 @@ stages:
       - generate
     outs:
       - data/sims/${item.setting}
+
+  train_spynet:
+    cmd: python -m stages.train_spynet
+    deps:
+      - stages/train_spynet.py
+      - pipeline/spynet.py
+      - pipeline/flow.py
+      - data/sims
+    params:
+      - seed
+      - grid.settings
+      - flow.spynet
+    outs:
+      - models/spynet
+
+  flow:
+    matrix:
+      setting: ${grid.settings}
+      flow: ${grid.flows}
+    cmd: python -m stages.flow --setting ${item.setting} --flow ${item.flow}
+    deps:
+      - stages/flow.py
+      - pipeline/flow.py
+      - pipeline/spynet.py
+      - pipeline/windows.py
+      - data/sims/${item.setting}
+      - models/spynet   # read by the spynet entries only (a matrix has one deps list)
+    params:
+      - seed
+      - buffer
+      - flow.windows
+      - flow.${item.flow}
+    outs:
+      - data/flow/${item.setting}/${item.flow}
+    metrics:
+      - metrics/flow/${item.setting}/${item.flow}.json:
+          cache: false
+
+  proposals:
+    matrix:
+      setting: ${grid.settings}
+      flow: ${grid.flows}
+    cmd: python -m stages.proposals --setting ${item.setting} --flow ${item.flow}
+    deps:
+      - stages/proposals.py
+      - pipeline/proposals.py
+      - pipeline/detection.py
+      - pipeline/metrics.py
+      - data/sims/${item.setting}
+      - data/flow/${item.setting}/${item.flow}
+    params:
+      - buffer.q
+    outs:
+      - data/proposals/${item.setting}/${item.flow}
+    metrics:
+      - metrics/proposals/${item.setting}/${item.flow}.json:
+          cache: false
+
+  train:
+    matrix: &train_matrix
+      setting: ${grid.settings}
+      flow: ${grid.flows}
+      input: [buffer_flow]
+    cmd: &train_cmd python -m stages.train --setting ${item.setting} --flow ${item.flow} --input ${item.input}
+    deps: &train_deps
+      - stages/train.py
+      - pipeline/training.py
+      - pipeline/cnn.py
+      - data/sims/${item.setting}
+      - data/flow/${item.setting}/${item.flow}
+      - data/proposals/${item.setting}/${item.flow}
+    params: &train_params
+      - seed
+      - buffer.q
+      - train
+    outs: &train_outs
+      - models/${item.setting}/${item.flow}/${item.input}
+    metrics: &train_metrics
+      - dvclive/${item.setting}/${item.flow}/${item.input}/metrics.json:
+          cache: false
+    plots: &train_plots
+      - dvclive/${item.setting}/${item.flow}/${item.input}/plots/metrics:
+          x: step
+          cache: false
+
+  train_ablation:
+    matrix:
+      setting: ${grid.ablation.settings}
+      flow: ${grid.flows}
+      input: ${grid.ablation.inputs}
+    cmd: *train_cmd
+    deps: *train_deps
+    params: *train_params
+    outs: *train_outs
+    metrics: *train_metrics
+    plots: *train_plots
+
+  evaluate:
+    matrix: &evaluate_matrix
+      setting: ${grid.settings}
+      flow: ${grid.flows}
+      input: [buffer_flow]
+      estimator: ${grid.estimators}
+    cmd: &evaluate_cmd >-
+      python -m stages.evaluate --setting ${item.setting} --flow ${item.flow}
+      --input ${item.input} --estimator ${item.estimator}
+    deps: &evaluate_deps
+      - stages/evaluate.py
+      - pipeline/evaluation.py
+      - pipeline/deanimate.py
+      - pipeline/proposals.py
+      - pipeline/detection.py
+      - pipeline/physics.py
+      - data/sims/${item.setting}
+      - models/${item.setting}/${item.flow}/${item.input}
+      - models/spynet
+      - metrics/flow/${item.setting}/${item.flow}.json
+    params: &evaluate_params
+      - seed
+      - buffer
+      - flow
+      - world
+      - camera.sphere_segments
+    metrics: &evaluate_metrics
+      - metrics/${item.setting}/${item.flow}/${item.input}/${item.estimator}.json:
+          cache: false
+    plots: &evaluate_plots
+      - metrics/${item.setting}/${item.flow}/${item.input}/${item.estimator}_steps.csv:
+          x: step
+          cache: false
+
+  evaluate_ablation:
+    matrix:
+      setting: ${grid.ablation.settings}
+      flow: ${grid.flows}
+      input: ${grid.ablation.inputs}
+      estimator: ${grid.estimators}
+    cmd: *evaluate_cmd
+    deps: *evaluate_deps
+    params: *evaluate_params
+    metrics: *evaluate_metrics
+    plots: *evaluate_plots
+
+  report:
+    cmd: python -m stages.report
+    deps:
+      - stages/report.py
+      - pipeline/report.py
+      - reference/thesis_results.json
+      - metrics
+      - models
+    params:
+      - grid
+      - buffer
+      - generate
+      - camera
+      - flow.windows
+    outs:
+      - reports:
+          cache: false

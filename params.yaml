@@ -57,6 +57,21 @@ grid:
   - friction
   - material
   - mass_friction
+  flows:
+  - farneback
+  - spynet
+  estimators:
+  - ours
+  - thesis
+  ablation:
+    settings:
+    - friction
+    inputs:
+    - flow
+    - buffer
+buffer:
+  q: 3
+  future: 20
 generate:
   num_balls: 3
   fps: 30
@@ -67,6 +82,47 @@ generate:
     train: 100
     val: 20
     test: 40
+flow:
+  windows:
+    train: 4
+    val: 2
+    test: 4
+  farneback:
+    pyr_scale: 0.5
+    levels: 3
+    winsize: 15
+    iterations: 3
+    poly_n: 5
+    poly_sigma: 1.2
+    flags: 0
+  spynet:
+    weights: null
+    levels: 6
+    scale: 0.5
+    train:
+      max_sims: 0
+      pairs_per_sim: 4
+      crop: 64
+      iterations:
+      - 100
+      - 100
+      - 150
+      - 200
+      - 300
+      - 400
+      batch_size: 8
+      lr: 0.001
+      moving_weight: 10
+train:
+  epochs: 3
+  iterations: 200
+  batch_size: 8
+  lr: 0.1
+  momentum: 0.9
+  weight_decay: 0.0001
+  poly_power: 1.0
+  crop: 128
+  size: 64
 parallel:
   n_jobs: 2
   backend: loky

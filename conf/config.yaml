@@ -12,6 +12,17 @@ seed: 0
 # Which parts of the ablation grid `dvc repro` builds.
 grid:
   settings: [mass, friction, material, mass_friction]
+  flows: [farneback, spynet]
+  estimators: [ours, thesis]
+  # The thesis's input ablation (Table 5.6), besides buffer_flow on every setting.
+  ablation:
+    settings: [friction]
+    inputs: [flow, buffer]
+
+# The frames a prediction sees (t+1 .. t+q) and how far ahead it is scored.
+buffer:
+  q: 3
+  future: 20
 
 generate:
   num_balls: 3
@@ -23,6 +34,44 @@ generate:
     train: 100
     val: 20
     test: 40
+
+flow:
+  windows:              # buffer windows per simulation, drawn uniformly from the valid starts
+    train: 4
+    val: 2
+    test: 4
+  farneback:            # OpenCV's standard parameters
+    pyr_scale: 0.5
+    levels: 3
+    winsize: 15
+    iterations: 3
+    poly_n: 5
+    poly_sigma: 1.2
+    flags: 0
+  spynet:
+    weights: null       # a public checkpoint (path or URL, sniklaus format); null: train our own
+    levels: 6           # the public checkpoints have 6 levels
+    scale: 0.5          # frames are resized by this before SpyNet (1.0 on a GPU)
+    train:
+      max_sims: 0       # 0: every train simulation of grid.settings
+      pairs_per_sim: 4  # consecutive-frame pairs per simulation, both directions
+      crop: 64          # training crop (pixels at SpyNet scale) centred near a sphere; 0: whole frame
+      iterations: [100, 100, 150, 200, 300, 400]   # per level, coarse to fine
+      batch_size: 8
+      lr: 0.001
+      moving_weight: 10 # loss weight of sphere pixels against background pixels
+
+# The label classifier (thesis section 4.4): ResNet18, SGD, polynomial decay.
+train:
+  epochs: 3
+  iterations: 200       # per epoch
+  batch_size: 8
+  lr: 0.1
+  momentum: 0.9
+  weight_decay: 0.0001
+  poly_power: 1.0
+  crop: 128             # frame pixels around the proposal's q centres; 0: the full frame
+  size: 64              # network input size (the crop is resized to it)
 
 # Local workers (joblib). Output is identical for any n_jobs.
 parallel:

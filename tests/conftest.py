@@ -52,10 +52,13 @@ def write_params(path: Path, params: dict) -> Path:
 
 
 def copy_repo(dest: Path) -> Path:
-    """The git-tracked project (plus the working-tree edits) in a fresh git repo, without data."""
+    """The project's source (tracked and untracked, not ignored) in a fresh git repo, without pipeline outputs."""
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
                            text=True, check=True).stdout.split()
+    outputs = ("dvc.lock", "metrics/", "reports/", "dvclive/")  # what the pipeline writes: made afresh
     for rel in files:
+        if rel.startswith(outputs):
+            continue
         src = ROOT / rel
         if src.is_file():
             (dest / rel).parent.mkdir(parents=True, exist_ok=True)

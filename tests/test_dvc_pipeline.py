@@ -1,17 +1,24 @@
-"""`dvc exp run -S profile=smoke` in a temporary copy of the repo: real DVC, real Hydra, real stages."""
+"""The whole pipeline: `dvc exp run -S profile=smoke` in a temporary copy (real DVC, Hydra, stages)."""
 
+import json
 import subprocess
 
+import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
 from pipeline.dataset import load_simulation, sim_dirs
+from pipeline.flow import load_flow
+from pipeline.proposals import PROPOSAL_COLUMNS
 from tests.conftest import composed, copy_repo, stage_env
+
+SMOKE = composed(["profile=smoke"])
 
 
 def dvc(*args, cwd):
     result = subprocess.run(["dvc", *args], cwd=cwd, env=stage_env(), capture_output=True, text=True)
-    assert result.returncode == 0, result.stdout + result.stderr
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return result.stdout
 
 
@@ -23,20 +30,65 @@ def repo(tmp_path_factory):
 
 
 def test_hydra_composes_the_profile_into_params(repo):
-    assert yaml.safe_load((repo / "params.yaml").read_text()) == composed(["profile=smoke"])
+    assert yaml.safe_load((repo / "params.yaml").read_text()) == SMOKE
 
 
 def test_generate_outputs(repo):
-    smoke = composed(["profile=smoke"])
-    for setting in smoke["grid"]["settings"]:
-        for split, n in smoke["generate"]["sims"].items():
+    for setting in SMOKE["grid"]["settings"]:
+        for split, n in SMOKE["generate"]["sims"].items():
             sims = sim_dirs(repo / "data" / "sims" / setting / split)
             assert len(sims) == n
         sim = load_simulation(sims[0])
         assert sim.info["setting"] == setting and sim.frames.shape[1:3] == (128, 128)
 
 
+def test_flow_proposals_models_metrics(repo):
+    for setting in SMOKE["grid"]["settings"]:
+        for flow in SMOKE["grid"]["flows"]:
+            npz = load_flow(repo / "data" / "flow" / setting / flow / "test" / "sim-00000.npz")
+            assert npz["forward"].dtype == np.float16 and npz["forward"].shape[1:] == (128, 128, 2)
+            epe = json.loads((repo / "metrics" / "flow" / setting / f"{flow}.json").read_text())["flow_epe"]
+            assert set(epe) == {"mask", "frame"}
+            table = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "train.parquet")
+            assert list(table.columns) == list(PROPOSAL_COLUMNS) and set(table["detector"]) == {"ours", "thesis"}
+            assert (repo / "models" / setting / flow / "buffer_flow" / "model.pt").is_file()
+            for estimator in SMOKE["grid"]["estimators"]:
+                m = json.loads((repo / "metrics" / setting / flow / "buffer_flow" / f"{estimator}.json").read_text())
+                assert set(m) >= {"detection", "label_accuracy", "recon_mse", "position_error", "velocity_error",
+                                  "inference_s", "flow_epe", "reference"}
+                assert set(m["position_error"]) == {"1", "5", "10", "20"}
+                assert set(m["inference_s"]["breakdown"]) == {"flow", "detection", "cnn", "physics"}
+    for kind in SMOKE["grid"]["ablation"]["inputs"]:
+        assert (repo / "metrics" / "friction" / "farneback" / kind / "ours.json").is_file()
+    assert (repo / "dvclive" / "mass" / "farneback" / "buffer_flow" / "plots" / "metrics" / "train" / "loss.tsv").is_file()
+
+
+def test_report(repo):
+    text = (repo / "reports" / "README.md").read_text()
+    for heading in ("Table 5.1", "Table 5.2", "Table 5.3", "Tables 5.4 and 5.5", "Table 5.6", "end-point error",
+                    "Still worse than the thesis"):
+        assert heading in text
+    for name in ("position_error.png", "velocity_error.png", "qualitative.png", "rollout_mass.gif"):
+        assert (repo / "reports" / "figures" / name).stat().st_size > 1000
+
+
 def test_second_repro_runs_nothing(repo):
-    out = dvc("repro", cwd=repo)
-    assert "Running stage" not in out
-    assert "up to date" in dvc("status", cwd=repo).lower() or "Data and pipelines are up to date" in out
+    assert "Running stage" not in dvc("repro", cwd=repo)
+
+
+def test_changing_lr_touches_only_train_evaluate_report(repo):
+    subprocess.run(["git", "add", "-A"], cwd=repo, check=True, capture_output=True)
+    subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "smoke"], cwd=repo,
+                   check=True, capture_output=True)
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    params["train"]["lr"] = 0.05
+    (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    status = json.loads(dvc("status", "--json", cwd=repo))
+    changed = {name.split("@")[0] for name in status}
+    assert changed == {"train", "train_ablation", "evaluate", "evaluate_ablation", "report"}, changed
+    # Rerun one branch of the grid; metrics diff shows what moved.
+    dvc("repro", "--single-item", "train@mass-farneback-buffer_flow",
+        "evaluate@mass-farneback-buffer_flow-ours", cwd=repo)
+    diff = json.loads(dvc("metrics", "diff", "--json", cwd=repo))
+    assert any("metrics/mass/farneback/buffer_flow/ours.json" in path or "dvclive/mass/farneback" in path
+               for path in diff), diff

@@ -1,5 +1,5 @@
 # @package _global_
-# Seconds to minutes: what the end-to-end tests run.
+# Seconds to minutes: what the end-to-end tests run (every stage, tiny sizes).
 grid:
   settings: [mass, friction]
 camera:
@@ -10,3 +10,18 @@ generate:
     train: 4
     val: 2
     test: 2
+flow:
+  windows:
+    train: 2
+    val: 1
+    test: 1
+  spynet:
+    train:
+      pairs_per_sim: 2
+      crop: 32
+      iterations: [2, 2, 2, 2, 2, 4]
+train:
+  epochs: 1
+  iterations: 10
+  crop: 64
+  size: 32

@@ -1,0 +1,91 @@
+"""The label classifier's inputs: masked frames and masked forward flow around a proposal.
+
+Kept free of torch so that joblib workers building data sets start fast.
+
+Input channels (thesis section 3.2), for buffer frames t+1 .. t+q:
+    buffer_flow: M_I(t+1) .. M_I(t+q), M_V(t+1) .. M_V(t+q-1)   3q + 2(q-1)
+    flow:        M_V(t+1) .. M_V(t+q-1)                          2(q-1)
+    buffer:      M_I(t+1) .. M_I(t+q)                            3q
+M_I is the frame (RGB in [0, 1]) inside the proposal's circle at that frame, M_V the
+forward flow (pixels / FLOW_SCALE) inside it. On a CPU the input is a fixed-size
+crop around the proposal's q centres (`crop` frame pixels, zero outside the
+image), resized to `size`; a fixed crop keeps the image scale, so radius and speed
+stay readable. crop = 0 uses the full frame, as the thesis did.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+INPUTS = ("buffer_flow", "flow", "buffer")
+FLOW_SCALE = 10.0  # pixels per frame -> order-one network inputs
+
+
+def channels(kind: str, q: int) -> int:
+    return {"buffer_flow": 3 * q + 2 * (q - 1), "flow": 2 * (q - 1), "buffer": 3 * q}[kind]
+
+
+def _window(image: np.ndarray, cx: float, cy: float, crop: int) -> np.ndarray:
+    """crop x crop pixels centred at (cx, cy), zero outside the image."""
+    h, w = image.shape[:2]
+    x0, y0 = int(round(cx - crop / 2)), int(round(cy - crop / 2))
+    out = np.zeros((crop, crop, *image.shape[2:]), dtype=image.dtype)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + crop, w), min(y0 + crop, h)
+    if sx1 > sx0 and sy1 > sy0:
+        out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image[sy0:sy1, sx0:sx1]
+    return out
+
+
+def disc(shape: tuple[int, int], x: float, y: float, r: float) -> np.ndarray:
+    """Boolean mask of the pixels whose centres lie inside the circle (eq. 3.17)."""
+    ys, xs = np.ogrid[: shape[0], : shape[1]]
+    return (xs - x) ** 2 + (ys - y) ** 2 <= r * r
+
+
+def proposal_input(frames: list[np.ndarray], flows: list[np.ndarray], circles: np.ndarray, kind: str,
+                   crop: int, size: int) -> np.ndarray:
+    """One proposal's network input (C, size, size) float32.
+
+    frames: the q buffer frames (H, W, 3) uint8; flows: the q-1 forward flows (H, W, 2);
+    circles: (q, 3) the proposal's circle in each buffer frame.
+    """
+    h, w = frames[0].shape[:2]
+    cx, cy = circles[:, 0].mean(), circles[:, 1].mean()
+    planes = []
+    if kind in ("buffer_flow", "buffer"):
+        for frame, (x, y, r) in zip(frames, circles):
+            planes.append(frame.astype(np.float32) / 255.0 * disc((h, w), x, y, r)[..., None])
+    if kind in ("buffer_flow", "flow"):
+        for flow, (x, y, r) in zip(flows, circles[:-1]):
+            planes.append(flow.astype(np.float32) / FLOW_SCALE * disc((h, w), x, y, r)[..., None])
+    stack = np.concatenate(planes, axis=-1)
+    if crop:
+        stack = _window(stack, cx, cy, crop)
+    if stack.shape[0] != size:
+        stack = np.stack([cv2.resize(stack[..., c], (size, size), interpolation=cv2.INTER_AREA)
+                          for c in range(stack.shape[-1])], axis=-1)
+    return np.ascontiguousarray(stack.transpose(2, 0, 1))
+
+
+def sim_inputs(sim_dir: Path, flow_path: Path, rows: pd.DataFrame, q: int, kind: str, crop: int, size: int):
+    """Network inputs and labels of one simulation's matched proposals, in (window, proposal) order."""
+    from pipeline.dataset import load_simulation
+    from pipeline.flow import FlowFile
+
+    rows = rows.sort_values(["window", "proposal", "frame"])
+    ids = sorted(set(rows["frame"].tolist()))
+    sim = load_simulation(sim_dir, frame_ids=ids)
+    frames = dict(zip(ids, sim.frames))
+    flows = FlowFile(flow_path) if kind != "buffer" else None
+    xs, ys = [], []
+    for (t, _), group in rows.groupby(["window", "proposal"], sort=True):
+        circles = group[["x", "y", "r"]].to_numpy()
+        buf = [frames[int(t) + 1 + i] for i in range(q)]
+        fl = [flows.forward(int(t) + 1 + i) for i in range(q - 1)] if flows else []
+        xs.append(proposal_input(buf, fl, circles, kind, crop, size))
+        ys.append(sim.balls[int(group["gt_ball"].iloc[0])].label)
+    return xs, ys

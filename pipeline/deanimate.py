@@ -1,0 +1,123 @@
+"""De-animation: q frames -> physical state (perception) -> PyBullet rollout (physics) -> frames (graphics).
+
+`Deanimator.predict` is the whole method on raw frames, timed part by part, so the
+evaluation measures what a user running it on footage would get. The estimator
+picks the perception: `ours` (our detector, sub-pixel centres in every buffer
+frame, our velocity) or `thesis` (SimpleBlobDetector, flow backtracking at the
+centre pixel, velocity from the flow at the centre pixel). Both put the spin of
+rolling without slipping on every sphere and share the CNN.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from pipeline.camera import Camera
+from pipeline.cnn_inputs import proposal_input
+from pipeline.flow import farneback, gray, spynet_flows
+from pipeline.physics import Ball, World, rolling_spin
+from pipeline.proposals import window_proposals
+
+ESTIMATORS = ("ours", "thesis")
+
+
+@dataclass
+class Prediction:
+    circles: np.ndarray       # (q, N, 3) proposals in the buffer frames (pixels)
+    colours: np.ndarray       # (N, 3) in [0, 1]
+    velocity_px: np.ndarray   # (N, 2) at t+q, pixels per frame
+    labels: np.ndarray        # (N,) CNN labels
+    balls: list[Ball]         # recovered intrinsics
+    states: np.ndarray        # (steps + 1, N, 13) world states from t+q on
+    timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics
+
+
+def window_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=None):
+    """Forward (i -> i+1) and backward (i+1 -> i) flows between consecutive buffer frames."""
+    g = gray(np.stack(frames))
+    if method == "farneback":
+        fwd = [farneback(g[i], g[i + 1], flow_params["farneback"]) for i in range(len(g) - 1)]
+        bwd = [farneback(g[i + 1], g[i], flow_params["farneback"]) for i in range(len(g) - 1)]
+        return fwd, bwd
+    scale = float(flow_params["spynet"]["scale"])
+    both = spynet_flows(model, np.concatenate([g[:-1], g[1:]]), np.concatenate([g[1:], g[:-1]]), scale)
+    return list(both[: len(g) - 1]), list(both[len(g) - 1:])
+
+
+class Deanimator:
+    def __init__(self, cnn, meta: dict, params: dict, camera: Camera, fps: int, flow: str, estimator: str,
+                 spynet=None):
+        self.cnn, self.meta, self.params = cnn.eval(), meta, params
+        self.camera, self.fps, self.flow, self.estimator, self.spynet = camera, fps, flow, estimator, spynet
+        self.world = params["world"]
+
+    def balls(self, labels: np.ndarray, radii_m: np.ndarray, colours: np.ndarray) -> list[Ball]:
+        table = self.meta["labels"]
+        w = self.world
+        return [Ball(label=int(lab), color=tuple(float(c) for c in col), radius=float(r),
+                     mass=float(table[int(lab)]["mass"]), rolling_friction=float(table[int(lab)]["rolling_friction"]),
+                     lateral_friction=float(w["lateral_friction"]), spinning_friction=float(w["spinning_friction"]),
+                     restitution=float(w["restitution"]))
+                for lab, r, col in zip(labels, radii_m, colours)]
+
+    def classify(self, frames, forward, circles) -> np.ndarray:
+        if circles.shape[1] == 0:
+            return np.zeros(0, dtype=np.int64)
+        kind, crop, size = self.meta["input"], int(self.meta["crop"]), int(self.meta["size"])
+        x = np.stack([proposal_input(frames, forward, circles[:, k], kind, crop, size) for k in range(circles.shape[1])])
+        with torch.no_grad():
+            return self.cnn(torch.from_numpy(x)).argmax(1).numpy()
+
+    def rollout(self, balls, positions, velocities, spins, steps: int, render_steps=(), orientations=None):
+        """World states (steps + 1, N, 13) from the given state, and {step: rendered frame} for render_steps."""
+        states, frames = [], {}
+        if not balls:
+            blank = np.full((self.camera.height, self.camera.width, 3), 255, np.uint8)
+            return np.zeros((steps + 1, 0, 13)), {k: blank for k in render_steps}
+        with World(self.world, self.camera, balls, self.fps, int(self.params["camera"]["sphere_segments"])) as sim:
+            sim.reset(positions, velocities, spins, orientations)
+            for k in range(steps + 1):
+                if k:
+                    sim.step_frame()
+                states.append(sim.state())
+                if k in render_steps:
+                    frames[k] = sim.render()[0]
+        return np.stack(states), frames
+
+    def render(self, pred: "Prediction", steps) -> dict:
+        """Replay a prediction's rollout, rendering the given steps (0 is t+q: the reconstruction)."""
+        start = pred.states[0]
+        _, frames = self.rollout(pred.balls, start[:, 0:3], start[:, 7:10], start[:, 10:13], max(steps), steps)
+        return frames
+
+    def predict(self, frames: list[np.ndarray], steps: int) -> Prediction:
+        """frames: the q buffer frames (RGB uint8), oldest first."""
+        q = len(frames)
+        timings = {}
+        start = time.perf_counter()
+        forward, backward = window_flows(frames, self.flow, self.params["flow"], self.spynet)
+        timings["flow"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        circles, colours, v_ours, v_flow = window_proposals(
+            dict(enumerate(frames)), dict(enumerate(backward)), -1, q, "ours" if self.estimator == "ours" else "thesis")
+        velocity_px = v_ours if self.estimator == "ours" else v_flow
+        timings["detection"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        labels = self.classify(frames, forward, circles)
+        timings["cnn"] = time.perf_counter() - start
+
+        start = time.perf_counter()
+        last = circles[-1]
+        radii = self.camera.sphere_radius_m(last[:, 2])
+        positions = self.camera.sphere_centre(last[:, :2], radii)
+        velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)
+        balls = self.balls(labels, radii, colours)
+        states, _ = self.rollout(balls, positions, velocities, rolling_spin(velocities, radii), steps)
+        timings["physics"] = time.perf_counter() - start
+        return Prediction(circles, colours, velocity_px, labels, balls, states, timings)

@@ -1,0 +1,291 @@
+"""Dense optical flow for the buffer windows: Farnebäck (OpenCV), SpyNet (PyTorch), ground truth.
+
+Flow convention (OpenCV's): flow[y, x] = (u, v) such that image1[y, x] ~ image2[y + v, x + u].
+For each pair of consecutive frames (a, a+1) a window needs, the stage stores the
+forward flow a -> a+1 (the CNN's input) and the backward flow a+1 -> a (backtracking
+and velocity, thesis eq. 3.11-3.15), on grayscale frames, as float16:
+
+    data/flow/<setting>/<method>/<split>/sim-NNNNN.npz
+        starts    (W,)          window starts t (buffer frames t+1 .. t+q)
+        pairs     (P,)          first frame a of each stored pair
+        forward   (P, H, W, 2)  flow a -> a+1
+        backward  (P, H, W, 2)  flow a+1 -> a
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.errors import DataError
+from pipeline.windows import buffer_pairs, window_starts
+
+FLOW_METHODS = ("farneback", "spynet")
+
+
+def gray(frames: np.ndarray) -> np.ndarray:
+    """RGB uint8 (..., H, W, 3) -> grayscale uint8 (..., H, W): the thesis's G(i)."""
+    flat = frames.reshape(-1, *frames.shape[-3:])
+    return np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in flat]).reshape(frames.shape[:-1])
+
+
+def farneback(gray1: np.ndarray, gray2: np.ndarray, params: dict) -> np.ndarray:
+    """cv2.calcOpticalFlowFarneback(prev=gray1, next=gray2) with the configured parameters."""
+    return cv2.calcOpticalFlowFarneback(
+        gray1, gray2, None, float(params["pyr_scale"]), int(params["levels"]), int(params["winsize"]),
+        int(params["iterations"]), int(params["poly_n"]), float(params["poly_sigma"]), int(params["flags"]),
+    )
+
+
+def ground_truth_flow(mask_src: np.ndarray, centres_src: np.ndarray, centres_dst: np.ndarray) -> np.ndarray:
+    """A sphere's pixels move with its projected centre; the background does not move.
+
+    mask_src (H, W) holds i + 1 for ball i in the source frame; centres (n, 2) in pixels.
+    """
+    lut = np.zeros((len(centres_src) + 1, 2), dtype=np.float32)
+    lut[1:] = centres_dst - centres_src
+    return lut[mask_src]
+
+
+def spynet_flows(model, gray_a: np.ndarray, gray_b: np.ndarray, scale: float, batch_size: int = 8) -> np.ndarray:
+    """SpyNet on grayscale frames (replicated to 3 channels), optionally at a reduced scale.
+
+    At scale s < 1 the frames are resized by s, and the flow resized back and divided by s.
+    """
+    from pipeline.spynet import flow_pairs
+
+    h, w = gray_a.shape[-2:]
+    if scale != 1.0:
+        size = (max(int(round(w * scale)), 8), max(int(round(h * scale)), 8))
+        gray_a = np.stack([cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray_a])
+        gray_b = np.stack([cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray_b])
+    rgb_a = np.repeat(gray_a[..., None], 3, axis=-1)
+    rgb_b = np.repeat(gray_b[..., None], 3, axis=-1)
+    flows = flow_pairs(model, rgb_a, rgb_b, batch_size=batch_size)
+    if scale != 1.0:
+        sx, sy = w / flows.shape[2], h / flows.shape[1]
+        flows = np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_LINEAR) for f in flows])
+        flows[..., 0] *= sx
+        flows[..., 1] *= sy
+    return flows.astype(np.float32)
+
+
+def save_flow(path: Path, starts: np.ndarray, pairs: np.ndarray, forward: np.ndarray, backward: np.ndarray) -> None:
+    """Compressed npz (flows are zero on the background), written to a temporary name then renamed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, starts=starts.astype(np.int64), pairs=pairs.astype(np.int64),
+                        forward=forward.astype(np.float16), backward=backward.astype(np.float16))
+    os.replace(tmp, path)
+
+
+FLOW_KEYS = ("starts", "pairs", "forward", "backward")
+
+
+def load_flow(path: Path | str) -> dict:
+    """Read and validate one npz; a missing or corrupt file raises DataError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: missing")
+    try:
+        with np.load(path) as data:
+            missing = [k for k in FLOW_KEYS if k not in data.files]
+            if missing:
+                raise DataError(f"{path}: missing arrays {', '.join(missing)}")
+            out = {k: data[k] for k in FLOW_KEYS}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
+        raise DataError(f"{path}: corrupt npz ({exc})") from None
+    P = len(out["pairs"])
+    if out["forward"].shape[0] != P or out["backward"].shape != out["forward"].shape or out["forward"].shape[-1:] != (2,):
+        raise DataError(f"{path}: flow arrays do not match {P} pairs")
+    return out
+
+
+class FlowFile:
+    """Look up the stored flows of one simulation by frame pair."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        data = load_flow(self.path)
+        self.starts = data["starts"]
+        self._index = {int(a): k for k, a in enumerate(data["pairs"])}
+        self._forward, self._backward = data["forward"], data["backward"]
+
+    def _row(self, a: int) -> int:
+        if a not in self._index:
+            raise DataError(f"{self.path}: no flow stored for frames {a} -> {a + 1}")
+        return self._index[a]
+
+    def forward(self, a: int) -> np.ndarray:
+        """Flow a -> a+1 as float32 (H, W, 2)."""
+        return self._forward[self._row(a)].astype(np.float32)
+
+    def backward(self, a: int) -> np.ndarray:
+        """Flow a+1 -> a as float32 (H, W, 2)."""
+        return self._backward[self._row(a)].astype(np.float32)
+
+
+# --- one simulation, one split -------------------------------------------------
+
+def sim_flows(sim_dir: Path, setting: str, split: str, params: dict, method: str, model=None):
+    """The flows one simulation's windows need, and (for scoring) the ground truth.
+
+    Returns (starts, pairs, forward, backward, epe) where epe holds the summed
+    end-point errors and pixel counts inside masks and over the frame.
+    """
+    from pipeline.dataset import load_info, load_simulation
+
+    buf, fp = params["buffer"], params["flow"]
+    info = load_info(sim_dir)
+    starts = window_starts(params["seed"], setting, split, int(info["index"]), int(fp["windows"][split]),
+                           int(info["num_frames"]), int(buf["q"]), int(buf["future"]))
+    pairs = buffer_pairs(starts, int(buf["q"]))
+    ids = sorted(set(pairs.tolist()) | set((pairs + 1).tolist()))
+    sim = load_simulation(sim_dir, frame_ids=ids)
+    at = {j: k for k, j in enumerate(ids)}
+    g = gray(sim.frames)
+    a, b = g[[at[int(x)] for x in pairs]], g[[at[int(x) + 1] for x in pairs]]
+    if method == "farneback":
+        forward = np.stack([farneback(x, y, fp["farneback"]) for x, y in zip(a, b)])
+        backward = np.stack([farneback(y, x, fp["farneback"]) for x, y in zip(a, b)])
+    elif method == "spynet":
+        scale = float(fp["spynet"]["scale"])
+        forward = spynet_flows(model, a, b, scale)
+        backward = spynet_flows(model, b, a, scale)
+    else:
+        raise DataError(f"flow: unknown method {method!r}")
+    centres = sim.positions_px()  # (n, T, 2)
+    epe = np.zeros(4)  # mask sum, mask count, frame sum, frame count
+    for k, x in enumerate(pairs):
+        x = int(x)
+        for flow, src, dst in ((forward[k], x, x + 1), (backward[k], x + 1, x)):
+            mask = sim.masks[at[src]]
+            gt = ground_truth_flow(mask, centres[:, src], centres[:, dst])
+            err = np.linalg.norm(flow.astype(np.float32) - gt, axis=-1)
+            inside = mask > 0
+            epe += [err[inside].sum(), inside.sum(), err.sum(), err.size]
+    return starts, pairs, forward, backward, epe
+
+
+def load_spynet(path: Path | str):
+    """The SpyNet the flow stage uses: models/spynet/model.pt written by train_spynet."""
+    import torch
+
+    from pipeline.spynet import SpyNet
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: SpyNet model is missing (run the train_spynet stage)")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        model = SpyNet(levels=int(ckpt["levels"]))
+        model.load_state_dict(ckpt["state_dict"])
+    except Exception as exc:  # unpickling, key and shape errors all mean a bad checkpoint
+        raise DataError(f"{path}: not a SpyNet checkpoint ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    return model.eval()
+
+
+def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: Path, model=None,
+                 progress: bool = True) -> dict:
+    """All splits of one setting with one method into `out` (via `out`.tmp); returns the test metrics."""
+    import shutil
+    import time
+
+    import torch
+    from joblib import Parallel, delayed
+    from tqdm import tqdm
+
+    from pipeline.dataset import sim_dirs
+    from pipeline.scene import SPLITS
+
+    tmp = out.with_name(out.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    n_jobs = int(params["parallel"]["n_jobs"])
+    totals, sizes, pairs_done, seconds = np.zeros(4), [], 0, 0.0
+    for split in SPLITS:
+        dirs = sim_dirs(Path(sims_root) / split)
+        if not dirs:
+            raise DataError(f"{Path(sims_root) / split}: no simulations in split {split}")
+
+        def one(sim_dir):
+            start = time.perf_counter()
+            result = sim_flows(sim_dir, setting, split, params, method, model)
+            return sim_dir.name, result, time.perf_counter() - start
+
+        if method == "spynet":  # torch threads do the parallel work
+            torch.set_num_threads(n_jobs)
+            results = (one(d) for d in dirs)
+        else:
+            results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(one)(d) for d in dirs)
+        for name, (starts, pairs, forward, backward, epe), dt in tqdm(
+                results, total=len(dirs), desc=f"flow {setting}/{method}/{split}", unit="sim", disable=not progress):
+            path = tmp / split / f"{name}.npz"
+            save_flow(path, starts, pairs, forward, backward)
+            sizes.append(path.stat().st_size)
+            pairs_done += 2 * len(pairs)
+            seconds += dt
+            if split == "test":
+                totals += epe
+    if out.exists():
+        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(tmp, out)
+    return {
+        "flow_epe": {"mask": float(totals[0] / max(totals[1], 1)), "frame": float(totals[2] / max(totals[3], 1))},
+        "npz_kb_per_sim": float(np.mean(sizes) / 1e3),
+        "ms_per_pair": float(1e3 * seconds / max(pairs_done, 1)),
+    }
+
+
+def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
+    """Consecutive-frame pairs from the train splits of grid.settings, both directions, with ground truth.
+
+    Returns grayscale-as-RGB images at the SpyNet scale (N, h, w, 3) twice, flows (N, h, w, 2)
+    and per-pixel loss weights (N, h, w) that count sphere pixels `moving_weight` times.
+    """
+    from tqdm import tqdm
+
+    from pipeline.dataset import load_simulation, sim_dirs
+
+    sp = params["flow"]["spynet"]
+    tr = sp["train"]
+    scale = float(sp["scale"])
+    rng = np.random.default_rng(np.random.SeedSequence([int(params["seed"]), zlib.crc32(b"spynet")]))
+    ones, twos, flows, weights = [], [], [], []
+    dirs = [d for s in params["grid"]["settings"] for d in sim_dirs(Path(sims_root) / s / "train")]
+    dirs = dirs[: int(tr["max_sims"])] if tr.get("max_sims") else dirs
+    for sim_dir in tqdm(dirs, desc="spynet pairs", unit="sim", disable=not progress):
+        sim = load_simulation(sim_dir)
+        T = sim.num_frames
+        firsts = rng.choice(T - 1, size=min(int(tr["pairs_per_sim"]), T - 1), replace=False)
+        centres = sim.positions_px()
+        g = gray(sim.frames)
+        for a in firsts:
+            for src, dst in ((a, a + 1), (a + 1, a)):
+                gt = ground_truth_flow(sim.masks[src], centres[:, src], centres[:, dst])
+                x, y, f, m = g[src], g[dst], gt, (sim.masks[src] > 0).astype(np.float32)
+                if scale != 1.0:
+                    h, w = x.shape
+                    size = (int(round(w * scale)), int(round(h * scale)))
+                    x, y = (cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (x, y))
+                    f = cv2.resize(f, size, interpolation=cv2.INTER_AREA) * np.float32(scale)
+                    m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
+                crop = int(tr["crop"])
+                if crop:  # a window centred near a random sphere: the pixels that carry motion
+                    h, w = x.shape
+                    cx, cy = centres[rng.integers(len(centres)), src] * scale + rng.uniform(-crop / 4, crop / 4, 2)
+                    x0 = int(np.clip(round(cx - crop / 2), 0, w - crop))
+                    y0 = int(np.clip(round(cy - crop / 2), 0, h - crop))
+                    x, y, f, m = (im[y0:y0 + crop, x0:x0 + crop] for im in (x, y, f, m))
+                ones.append(x)
+                twos.append(y)
+                flows.append(f)
+                weights.append(1.0 + (float(tr["moving_weight"]) - 1.0) * m)
+    rgb = lambda xs: np.repeat(np.stack(xs)[..., None], 3, axis=-1)  # noqa: E731
+    return rgb(ones), rgb(twos), np.stack(flows).astype(np.float32), np.stack(weights).astype(np.float32)

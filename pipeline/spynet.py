@@ -1,0 +1,244 @@
+"""SpyNet optical flow (Ranjan & Black 2017), after sniklaus/pytorch-spynet.
+
+A spatial pyramid of small convnets: at each level, coarse to fine, one `Basic`
+net looks at image 1, image 2 warped by the current flow, and that flow, and
+predicts the residual flow. Level 0 is the coarsest.
+
+Conventions: images are RGB floats in [0, 1], (B, 3, H, W); flow is (B, 2, H, W)
+in pixels, channel 0 = u (x, right), channel 1 = v (y, down), from image 1 to
+image 2: img1[y, x] ~ img2[y + v, x + u] (as OpenCV's Farneback(prev, next)).
+
+Public weights (network-sintel-final.pytorch etc.): their run.py reads RGB,
+flips it to BGR, and its Preprocess flips it back, so the convs see ImageNet-
+normalised RGB, which is what this module feeds them: pass RGB, no flag needed.
+Those checkpoints hold six Basic nets (sniklaus builds `range(6)`, strict load),
+hence the default `levels=6` (the paper used 5; `SpyNet(levels=5)` is that).
+Two deliberate differences from sniklaus: the pyramid always has `levels` levels
+(he stops pooling at 32 px, so small images skip his finest nets), and warping
+is pixel-exact (align_corners=True, as in one version of his run.py; another uses
+align_corners=False with the same (W-1)/2 flow scale, W/(W-1) off at coarse levels).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
+
+from pipeline.errors import DataError
+
+MEAN = (0.485, 0.456, 0.406)
+STD = (0.229, 0.224, 0.225)
+
+
+def backward_warp(image: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+    """image sampled at (x + u, y + v): brings image 2 onto image 1 for flow 1 -> 2."""
+    _, _, h, w = flow.shape
+    ys, xs = torch.meshgrid(torch.arange(h, dtype=flow.dtype, device=flow.device),
+                            torch.arange(w, dtype=flow.dtype, device=flow.device), indexing="ij")
+    gx = (xs + flow[:, 0]) / max((w - 1) / 2, 1e-9) - 1  # align_corners=True: pixel i -> 2i/(W-1) - 1
+    gy = (ys + flow[:, 1]) / max((h - 1) / 2, 1e-9) - 1
+    return F.grid_sample(image, torch.stack([gx, gy], dim=-1), mode="bilinear",
+                         padding_mode="border", align_corners=True)
+
+
+class Basic(nn.Module):
+    """One pyramid level: 8 channels (img1, warped img2, flow) -> residual flow."""
+
+    def __init__(self):
+        super().__init__()
+        chans = [8, 32, 64, 32, 16, 2]
+        layers: list[nn.Module] = []
+        for c_in, c_out in zip(chans[:-1], chans[1:]):
+            layers += [nn.Conv2d(c_in, c_out, kernel_size=7, stride=1, padding=3), nn.ReLU()]
+        self.netBasic = nn.Sequential(*layers[:-1])  # convs at 0, 2, 4, 6, 8, as in the checkpoints
+        # Init for training from scratch: He for the hidden convs (PyTorch's default shrinks the
+        # signal ~2.4x a layer and training idles longer); a small last conv, so a fresh level
+        # adds little noise to the coarser flow (an all-zero one idled longer still); zero on the
+        # input-flow channels, which level 0 never sees, so a level copied from it ignores them.
+        convs = list(self.netBasic)[::2]
+        for conv in convs:
+            nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
+            nn.init.zeros_(conv.bias)
+        with torch.no_grad():
+            convs[-1].weight.mul_(0.1)
+            convs[0].weight[:, 6:].zero_()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.netBasic(x)
+
+
+class SpyNet(nn.Module):
+    def __init__(self, levels: int = 6):
+        super().__init__()
+        self.levels = levels
+        self.netBasic = nn.ModuleList([Basic() for _ in range(levels)])
+        # Not persistent: the public state dicts hold only the convs.
+        self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
+
+    def pyramid(self, image: torch.Tensor, top: int | None = None) -> list[torch.Tensor]:
+        """Normalised image at levels 0 .. top (coarse to fine, level k at 1/2^(levels-1-k))."""
+        top = self.levels - 1 if top is None else top
+        out = [(image - self.mean) / self.std]
+        for _ in range(self.levels - 1):
+            out.insert(0, F.avg_pool2d(out[0], kernel_size=2, stride=2))
+        return out[: top + 1]
+
+    def refine(self, k: int, one: torch.Tensor, two: torch.Tensor, flow: torch.Tensor | None) -> torch.Tensor:
+        """Level k: upsample the coarser flow (x2 in size and magnitude), add the residual."""
+        if flow is None:
+            up = one.new_zeros(one.shape[0], 2, *one.shape[2:])
+        else:
+            up = F.interpolate(flow, size=one.shape[2:], mode="bilinear", align_corners=True) * 2.0
+        return up + self.netBasic[k](torch.cat([one, backward_warp(two, up), up], dim=1))
+
+    def coarse_to_fine(self, ones: list[torch.Tensor], twos: list[torch.Tensor]) -> torch.Tensor | None:
+        """Flow at the finest of the given levels (None when none are given)."""
+        flow = None
+        for k, (one, two) in enumerate(zip(ones, twos)):
+            flow = self.refine(k, one, two, flow)
+        return flow
+
+    def forward(self, one: torch.Tensor, two: torch.Tensor) -> torch.Tensor:
+        """Flow 1 -> 2 at the input size; inputs are resized to a multiple of 2^(levels-1) and back."""
+        if one.shape != two.shape or one.ndim != 4 or one.shape[1] != 3:
+            raise ValueError(f"SpyNet wants two (B, 3, H, W) images of one shape, got {tuple(one.shape)}"
+                             f" and {tuple(two.shape)}")
+        h, w = one.shape[2:]
+        m = 2 ** (self.levels - 1)
+        hh, ww = math.ceil(h / m) * m, math.ceil(w / m) * m  # rounding up, as sniklaus does
+        if (hh, ww) != (h, w):
+            one = F.interpolate(one, size=(hh, ww), mode="bilinear", align_corners=False)
+            two = F.interpolate(two, size=(hh, ww), mode="bilinear", align_corners=False)
+        flow = self.coarse_to_fine(self.pyramid(one), self.pyramid(two))
+        if (hh, ww) != (h, w):
+            flow = F.interpolate(flow, size=(h, w), mode="bilinear", align_corners=False)
+            flow = flow * flow.new_tensor([w / ww, h / hh]).view(1, 2, 1, 1)
+        return flow
+
+
+def load_weights(model: SpyNet, source: str | os.PathLike) -> SpyNet:
+    """Load a sniklaus-format state dict (path or http(s) URL), strictly; bad files raise DataError."""
+    source = str(source)
+    try:
+        if source.startswith(("http://", "https://")):
+            state = torch.hub.load_state_dict_from_url(source, map_location="cpu", weights_only=True)
+        elif not os.path.isfile(source):
+            raise DataError(f"{source}: SpyNet weights file is missing")
+        else:
+            state = torch.load(source, map_location="cpu", weights_only=True)
+    except DataError:
+        raise
+    except Exception as e:  # unpickling, zip and I/O errors all mean the same thing here
+        raise DataError(f"{source}: not a readable SpyNet state dict ({type(e).__name__})") from e
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise DataError(f"{source}: not a SpyNet state dict (expected a dict of tensors)")
+    state = {k.replace("module", "net"): v for k, v in state.items()}  # older checkpoints: moduleBasic.*
+    want = model.state_dict()
+    missing = sorted(set(want) - set(state))
+    unexpected = sorted(set(state) - set(want))
+    shapes = sorted(k for k in set(want) & set(state) if want[k].shape != state[k].shape)
+    if missing or unexpected or shapes:
+        n = len({k.split(".")[1] for k in state if k.startswith("netBasic.")})
+        raise DataError(f"{source}: does not fit SpyNet(levels={model.levels}) (file has {n} levels):"
+                        f" missing {missing[:3]}, unexpected {unexpected[:3]}, wrong shape {shapes[:3]}")
+    model.load_state_dict(state, strict=True)
+    return model
+
+
+def _images(frames: np.ndarray, device: torch.device) -> torch.Tensor:
+    """uint8 (N, H, W, 3) RGB -> float (N, 3, H, W) in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(frames)).to(device).permute(0, 3, 1, 2).float() / 255.0
+
+
+def _check_frames(frames1: np.ndarray, frames2: np.ndarray) -> None:
+    if frames1.shape != frames2.shape or frames1.ndim != 4 or frames1.shape[-1] != 3 or frames1.dtype != np.uint8:
+        raise ValueError(f"want two uint8 (N, H, W, 3) RGB arrays of one shape, got {frames1.shape}"
+                         f" {frames1.dtype} and {frames2.shape} {frames2.dtype}")
+
+
+def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_size: int = 16) -> np.ndarray:
+    """Flow from each frames1[i] to frames2[i]: uint8 RGB (N, H, W, 3) -> float32 (N, H, W, 2)."""
+    _check_frames(frames1, frames2)
+    device = next(model.parameters()).device
+    model.eval()
+    out = np.empty((*frames1.shape[:3], 2), dtype=np.float32)
+    with torch.no_grad():
+        for i in range(0, len(frames1), batch_size):
+            flow = model(_images(frames1[i:i + batch_size], device), _images(frames2[i:i + batch_size], device))
+            out[i:i + batch_size] = flow.permute(0, 2, 3, 1).cpu().numpy()
+    return out
+
+
+def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows: np.ndarray,
+                 levels_iterations: list[int], batch_size: int, lr: float, seed: int,
+                 progress: bool = True, weights: np.ndarray | None = None,
+                 warm_start: bool = True) -> list[float]:
+    """Train level by level, coarse to fine, as the paper did; returns the per-iteration loss.
+
+    Level k's Basic learns alone (coarser levels frozen, finer ones not run) at its own
+    resolution, against the ground truth avg-pooled and divided by the pooling factor.
+    The loss is the mean end-point error, weighted per pixel by `weights` (N, H, W) if given
+    (so moving-object pixels can count more). A level with 0 iterations is left as it is.
+    """
+    _check_frames(images1, images2)
+    n, h, w = images1.shape[:3]
+    if flows.shape != (n, h, w, 2):
+        raise ValueError(f"flows must be (N, H, W, 2) = {(n, h, w, 2)}, got {flows.shape}")
+    if weights is not None and weights.shape != (n, h, w):
+        raise ValueError(f"weights must be (N, H, W) = {(n, h, w)}, got {weights.shape}")
+    if len(levels_iterations) != model.levels:
+        raise ValueError(f"levels_iterations has {len(levels_iterations)} entries, the model {model.levels} levels")
+    m = 2 ** (model.levels - 1)
+    if h % m or w % m:
+        raise ValueError(f"training images must be a multiple of {m} px ({model.levels} levels), got {h}x{w}")
+
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    device = next(model.parameters()).device
+    history: list[float] = []
+    model.train()
+    for k, iterations in enumerate(levels_iterations):
+        scale = 2 ** (model.levels - 1 - k)
+        if warm_start and k > 0 and iterations > 0:
+            model.netBasic[k].load_state_dict(model.netBasic[k - 1].state_dict())
+        model.requires_grad_(False)
+        basic = model.netBasic[k].requires_grad_(True)
+        optimiser = torch.optim.Adam(basic.parameters(), lr=lr)
+        for _ in tqdm(range(iterations), desc=f"spynet level {k}", disable=not progress):
+            idx = torch.randint(n, (batch_size,), generator=gen).numpy()
+            ones = model.pyramid(_images(images1[idx], device), top=k)
+            twos = model.pyramid(_images(images2[idx], device), top=k)
+            with torch.no_grad():
+                coarse = model.coarse_to_fine(ones[:k], twos[:k])
+            pred = model.refine(k, ones[k], twos[k], coarse)
+            target = torch.from_numpy(flows[idx]).to(device).permute(0, 3, 1, 2).float()
+            target = F.avg_pool2d(target, scale) / scale if scale > 1 else target
+            epe = torch.sqrt(((pred - target) ** 2).sum(dim=1) + 1e-8)  # eps: finite gradient at 0
+            if weights is None:
+                loss = epe.mean()
+            else:
+                wt = torch.from_numpy(weights[idx]).to(device).float()[:, None]
+                wt = (F.avg_pool2d(wt, scale) if scale > 1 else wt)[:, 0]
+                loss = (wt * epe).sum() / wt.sum().clamp_min(1e-8)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            history.append(loss.item())
+    model.requires_grad_(True)
+    model.eval()
+    return history
+
+
+def endpoint_error(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean end-point error (pixels) over (..., 2) flows, inside a boolean mask if given (nan if empty)."""
+    epe = np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(gt, np.float64), axis=-1)
+    if mask is not None:
+        epe = epe[np.asarray(mask, bool)]
+    return float(epe.mean()) if epe.size else float("nan")

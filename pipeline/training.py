@@ -1,0 +1,105 @@
+"""Training the label classifier: data set from proposals, the thesis's SGD regime, DVCLive logs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from torch import nn
+
+from pipeline.cnn import build_model
+from pipeline.cnn_inputs import sim_inputs
+from pipeline.errors import DataError
+
+
+def read_proposals(path: Path | str, detector: str) -> pd.DataFrame:
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: missing")
+    try:
+        table = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise DataError(f"{path}: corrupt parquet ({type(exc).__name__})") from None
+    return table[table["detector"] == detector]
+
+
+def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, progress: bool = True):
+    """(inputs (N, C, S, S) float32, labels (N,) int64) of the matched `ours` proposals of a split."""
+    from joblib import Parallel, delayed
+    from tqdm import tqdm
+
+    q, tr = int(params["buffer"]["q"]), params["train"]
+    table = read_proposals(Path("data/proposals") / setting / flow / f"{split}.parquet", "ours")
+    table = table[table["gt_ball"] >= 0]
+    if table.empty:
+        raise DataError(f"data/proposals/{setting}/{flow}/{split}.parquet: no matched proposals to train on")
+    sims = Path("data/sims") / setting / split
+    flows = Path("data/flow") / setting / flow / split
+    groups = list(table.groupby("sim", sort=True))
+    jobs = (delayed(sim_inputs)(sims / f"sim-{s:05d}", flows / f"sim-{s:05d}.npz", g, q, kind,
+                                int(tr["crop"]), int(tr["size"])) for s, g in groups)
+    xs, ys = [], []
+    runner = Parallel(n_jobs=int(params["parallel"]["n_jobs"]), return_as="generator")
+    for x, y in tqdm(runner(jobs), total=len(groups), desc=f"inputs {split}", unit="sim", disable=not progress):
+        xs += x
+        ys += y
+    return np.stack(xs).astype(np.float32), np.asarray(ys, dtype=np.int64)
+
+
+def evaluate_accuracy(model: nn.Module, x: np.ndarray, y: np.ndarray, batch: int = 64) -> tuple[float, float]:
+    """(mean cross-entropy, accuracy)."""
+    model.eval()
+    loss, correct = 0.0, 0
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            logits = model(torch.from_numpy(x[i:i + batch]))
+            target = torch.from_numpy(y[i:i + batch])
+            loss += nn.functional.cross_entropy(logits, target, reduction="sum").item()
+            correct += int((logits.argmax(1) == target).sum())
+    return loss / len(x), correct / len(x)
+
+
+def train_classifier(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarray, num_labels: int,
+                     tr: dict, seed: int, live=None, progress: bool = True) -> nn.Module:
+    """The thesis's regime: cross-entropy, SGD with momentum and weight decay, polynomial decay."""
+    from tqdm import tqdm
+
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True)
+    gen = torch.Generator().manual_seed(seed)
+    model = build_model(x.shape[1], num_labels)
+    opt = torch.optim.SGD(model.parameters(), lr=float(tr["lr"]), momentum=float(tr["momentum"]),
+                          weight_decay=float(tr["weight_decay"]))
+    epochs, iters, batch = int(tr["epochs"]), int(tr["iterations"]), int(tr["batch_size"])
+    total = epochs * iters
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: (1 - it / total) ** float(tr["poly_power"]))
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    bar = tqdm(total=total, desc="train", disable=not progress)
+    for epoch in range(epochs):
+        for it in range(iters):
+            model.train()
+            idx = torch.randint(len(x), (batch,), generator=gen)
+            logits = model(xt[idx])
+            loss = nn.functional.cross_entropy(logits, yt[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            bar.update()
+            if live is not None:
+                live.log_metric("train/loss", loss.item())
+                live.log_metric("train/accuracy", float((logits.argmax(1) == yt[idx]).float().mean()))
+                live.log_metric("lr", sched.get_last_lr()[0])
+            if it == iters - 1:  # validation closes each epoch, on the same step axis
+                val_loss, val_acc = evaluate_accuracy(model, xv, yv)
+                bar.set_postfix(epoch=epoch, val_acc=f"{val_acc:.3f}")
+                if live is not None:
+                    live.log_metric("val/loss", val_loss)
+                    live.log_metric("val/accuracy", val_acc)
+            if live is not None:
+                live.next_step()
+    bar.close()
+    return model.eval()
+

@@ -1,0 +1,90 @@
+"""Physics round trip, checkpoints, the de-animation of real rendered frames."""
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.camera import Camera
+from pipeline.cnn import build_model, load_checkpoint, save_checkpoint
+from pipeline.deanimate import Deanimator
+from pipeline.errors import DataError
+from pipeline.generate import simulate
+from pipeline.physics import Ball, World
+from pipeline.scene import label_table
+from tests.conftest import composed
+
+
+@pytest.fixture(scope="module")
+def sims():
+    params = composed(["camera.width=256", "camera.height=256"])
+    return params, [simulate(params, "mass", "test", i) for i in range(4)]
+
+
+def test_rollout_from_the_true_state_reproduces_the_trajectory(sims):
+    """The one world builder: from a stored state, 20 frames on, within 0.01 px on average."""
+    params, runs = sims
+    errors = []
+    for info, states, _, _ in runs:
+        cam = Camera.from_json(info["camera"])
+        balls = [Ball.from_json(info[str(i)]) for i in range(info["num_balls"])]
+        for t in (3, 15, 30):
+            with World(params["world"], cam, balls, info["fps"]) as world:
+                s = states[:, t]
+                world.reset(s[:, 0:3], s[:, 7:10], s[:, 10:13], s[:, 3:7])
+                rolled = []
+                for _ in range(20):
+                    world.step_frame()
+                    rolled.append(world.state())
+            rolled = np.stack(rolled, axis=1)
+            errors.append(np.abs(cam.project(rolled[..., :3]) - cam.project(states[:, t + 1:t + 21, :3])).sum(-1))
+    errors = np.concatenate(errors)  # (spheres, 20)
+    assert errors.mean() <= 0.01, errors.mean()
+    assert np.median(errors[:, -1]) < 1e-6  # most rollouts are exact; contacts that persist drift slightly
+
+
+def checkpoint(tmp_path, setting="mass", kind="buffer_flow"):
+    params = composed()
+    model = build_model(13, 3)
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, model, {"setting": setting, "flow": "farneback", "input": kind, "q": 3, "channels": 13,
+                                  "crop": 128, "size": 64, "labels": label_table(setting, params["world"])})
+    return path
+
+
+def test_checkpoint_round_trip(tmp_path):
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    assert meta["labels"][2]["mass"] == 0.6 and model(torch.zeros(1, 13, 64, 64)).shape == (1, 3)
+
+
+def test_checkpoint_for_another_setting_or_input_is_refused(tmp_path):
+    path = checkpoint(tmp_path)
+    with pytest.raises(DataError, match="model.pt: checkpoint is for setting 'mass', not 'friction'"):
+        load_checkpoint(path, "friction", "buffer_flow")
+    with pytest.raises(DataError, match="checkpoint is for input 'buffer_flow', not 'flow'"):
+        load_checkpoint(path, "mass", "flow")
+    path.write_bytes(b"garbage")
+    with pytest.raises(DataError, match="model.pt: not a readable checkpoint"):
+        load_checkpoint(path, "mass", "buffer_flow")
+    with pytest.raises(DataError, match="missing"):
+        load_checkpoint(tmp_path / "none.pt", "mass", "buffer_flow")
+
+
+@pytest.mark.parametrize("estimator", ["ours", "thesis"])
+def test_deanimation_of_rendered_frames(sims, tmp_path, estimator):
+    """Perception and rollout on real frames: positions at t+q+1 within a few pixels for matched spheres."""
+    params, runs = sims
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    info, states, frames, _ = runs[0]
+    cam = Camera.from_json(info["camera"])
+    d = Deanimator(model, meta, params, cam, info["fps"], "farneback", estimator)
+    pred = d.predict([frames[11], frames[12], frames[13]], 5)
+    assert pred.states.shape[0] == 6 and set(pred.timings) == {"flow", "detection", "cnn", "physics"}
+    true = cam.project(states[:, 13:19, :3])
+    errors = []
+    for k in range(pred.circles.shape[1]):
+        g = np.argmin(np.hypot(*(true[:, 0] - pred.circles[-1, k, :2]).T))
+        errors.append(np.abs(cam.project(pred.states[1, k, :3]) - true[g, 1]).sum())
+    # The thesis's flow-at-centre velocity can be pixels off (its eq. 3.14 is a backward difference).
+    assert len(errors) >= 2 and max(errors) < (3.0 if estimator == "ours" else 10.0), errors
+    recon = d.render(pred, [0])[0]
+    assert recon.shape == frames[13].shape

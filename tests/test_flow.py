@@ -1,0 +1,75 @@
+"""Flow: windows, ground truth, Farnebäck against it, the npz format and its errors."""
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import ConfigError, DataError
+from pipeline.flow import FlowFile, farneback, ground_truth_flow, load_flow, save_flow, spynet_flows
+from pipeline.spynet import SpyNet
+from pipeline.windows import buffer_pairs, valid_starts, window_starts
+
+
+def test_windows_leave_room_for_the_future():
+    starts = valid_starts(60, 3, 20)
+    assert starts[0] == 0 and starts[-1] + 3 + 20 == 59
+    drawn = window_starts(0, "mass", "test", 5, 4, 60, 3, 20)
+    assert len(set(drawn)) == 4 and set(drawn) <= set(starts)
+    assert np.array_equal(drawn, window_starts(0, "mass", "test", 5, 4, 60, 3, 20))
+    assert not np.array_equal(drawn, window_starts(0, "mass", "test", 6, 4, 60, 3, 20))
+    assert len(window_starts(0, "mass", "test", 5, 1000, 60, 3, 20)) == len(starts)  # capped
+    assert list(buffer_pairs(np.array([0, 1]), 3)) == [1, 2, 3]
+    with pytest.raises(ConfigError, match="buffer.q"):
+        window_starts(0, "mass", "test", 0, 1, 20, 3, 20)
+
+
+def disc_frame(x, y, r=12, size=96):
+    img = np.full((size, size, 3), 255, np.uint8)
+    yy, xx = np.mgrid[:size, :size]
+    inside = (xx - x) ** 2 + (yy - y) ** 2 <= r * r
+    shade = (120 + 60 * np.sin(xx / 3.0) * np.cos(yy / 4.0)).astype(np.uint8)  # texture for the flow
+    img[inside] = np.stack([shade, shade // 2, shade // 3], -1)[inside]
+    return img, inside.astype(np.uint8)
+
+
+def test_ground_truth_flow_moves_sphere_pixels_with_the_centre():
+    _, mask = disc_frame(40, 50)
+    flow = ground_truth_flow(mask, np.array([[40.0, 50.0]]), np.array([[43.0, 48.5]]))
+    assert np.allclose(flow[mask == 1], [3.0, -1.5]) and np.all(flow[mask == 0] == 0)
+
+
+def test_farneback_recovers_a_translation(params):
+    a, mask = disc_frame(40, 50)
+    b, _ = disc_frame(42, 51)
+    ga, gb = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (a, b))
+    flow = farneback(ga, gb, params["flow"]["farneback"])
+    gt = ground_truth_flow(mask, np.array([[40.0, 50.0]]), np.array([[42.0, 51.0]]))
+    inner = cv2.erode(mask, np.ones((7, 7), np.uint8)) > 0
+    assert np.linalg.norm(flow[inner] - gt[inner], axis=-1).mean() < 0.5
+
+
+def test_spynet_at_reduced_scale_returns_full_size_flow():
+    g = np.random.default_rng(0).integers(0, 255, (2, 64, 96), dtype=np.uint8)
+    out = spynet_flows(SpyNet(levels=3), g, g, 0.5)
+    assert out.shape == (2, 64, 96, 2) and out.dtype == np.float32
+
+
+def test_npz_round_trip_and_errors(tmp_path):
+    fwd = np.random.default_rng(0).normal(size=(3, 8, 8, 2)).astype(np.float32)
+    path = tmp_path / "sim-00000.npz"
+    save_flow(path, np.array([0, 1]), np.array([1, 2, 3]), fwd, -fwd)
+    ff = FlowFile(path)
+    assert list(ff.starts) == [0, 1]
+    np.testing.assert_allclose(ff.forward(2), fwd[1], atol=1e-2)
+    np.testing.assert_allclose(ff.backward(3), -fwd[2], atol=1e-2)
+    with pytest.raises(DataError, match="no flow stored for frames 9 -> 10"):
+        ff.forward(9)
+    with pytest.raises(DataError, match="sim-00009.npz: missing"):
+        load_flow(tmp_path / "sim-00009.npz")
+    bad = tmp_path / "sim-00001.npz"
+    bad.write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(DataError, match="sim-00001.npz: corrupt"):
+        load_flow(bad)
+    np.savez(tmp_path / "sim-00002.npz", starts=np.array([0]))
+    with pytest.raises(DataError, match="missing arrays pairs"):
+        load_flow(tmp_path / "sim-00002.npz")

@@ -1,0 +1,68 @@
+"""Proposals: backtracking, colour, the velocity estimators, empty windows."""
+
+import numpy as np
+
+from pipeline.proposals import (PROPOSAL_COLUMNS, mean_colour, our_velocity, proposal_rows, sample_bilinear,
+                                window_proposals)
+
+
+def test_bilinear_sampling_is_exact_on_a_linear_field():
+    ys, xs = np.mgrid[:20, :30].astype(float)
+    field = np.stack([2 * xs + 1, -ys], axis=-1)
+    pts = np.array([[3.25, 4.5], [10.0, 0.0], [28.9, 18.1]])
+    np.testing.assert_allclose(sample_bilinear(field, pts), np.column_stack([2 * pts[:, 0] + 1, -pts[:, 1]]))
+
+
+def test_our_velocity_regimes():
+    t = np.arange(3.0)[:, None, None]
+    v, a = np.array([[2.0, -1.0]]), np.array([[-0.8, 0.4]])
+    constant = 10 + v * t
+    np.testing.assert_allclose(our_velocity(constant)[0], v[0])
+    decelerating = 10 + v * t + 0.5 * a * t**2  # sliding: the quadratic's slope at the last frame
+    np.testing.assert_allclose(our_velocity(decelerating)[0], v[0] + 2 * a[0])
+    bounce = np.array([[[0.0, 0.0]], [[5.0, 0.0]], [[0.0, 0.0]]])  # reversed by a collision
+    np.testing.assert_allclose(our_velocity(bounce)[0], [-5.0, 0.0])
+
+
+def test_mean_colour_inside_the_circle():
+    img = np.full((40, 40, 3), 255, np.uint8)
+    yy, xx = np.mgrid[:40, :40]
+    img[(xx - 20) ** 2 + (yy - 15) ** 2 <= 36] = [51, 102, 204]
+    np.testing.assert_allclose(mean_colour(img, np.array([[20.0, 15.0, 6.0]]))[0], [0.2, 0.4, 0.8])
+
+
+def test_a_window_without_spheres_yields_no_rows():
+    frames = {i: np.full((64, 64, 3), 255, np.uint8) for i in range(1, 4)}
+    backward = {a: np.zeros((64, 64, 2), np.float32) for a in (1, 2)}
+    for detector in ("ours", "thesis"):
+        circles, colours, v_ours, v_flow = window_proposals(frames, backward, 0, 3, detector)
+        assert circles.shape == (3, 0, 3)
+        rows = proposal_rows(0, 0, 3, detector, circles, colours, v_ours, v_flow, np.zeros((3, 1, 3)))
+        assert set(rows) == set(PROPOSAL_COLUMNS) and all(len(v) == 0 for v in rows.values())
+
+
+def test_backtracking_with_true_flow_recovers_the_centres():
+    """A disc moving 4 px right a frame; the backward flow holds the true motion on the disc."""
+    size, r = 96, 10.0
+    centres = [30.0, 34.0, 38.0]
+    yy, xx = np.mgrid[:size, :size]
+    frames, backward = {}, {}
+    for i, cx in enumerate(centres, start=1):
+        img = np.full((size, size, 3), 255, np.uint8)
+        img[(xx - cx) ** 2 + (yy - 48) ** 2 <= r * r] = [180, 60, 50]
+        frames[i] = img
+    for a in (1, 2):
+        flow = np.zeros((size, size, 2), np.float32)
+        flow[(xx - centres[a]) ** 2 + (yy - 48) ** 2 <= r * r] = [-4.0, 0.0]
+        backward[a] = flow
+    for detector in ("ours", "thesis"):
+        circles, colours, v_ours, v_flow = window_proposals(frames, backward, 0, 3, detector)
+        assert circles.shape[1] == 1
+        np.testing.assert_allclose(circles[:, 0, 0], centres, atol=0.5)
+        np.testing.assert_allclose(v_flow[0], [4.0, 0.0], atol=1e-6)
+        np.testing.assert_allclose(v_ours[0], [4.0, 0.0], atol=0.2)
+        # The thesis's blob radius runs ~0.4 px large, so its mean colour takes in some white.
+        np.testing.assert_allclose(colours[0], np.array([180, 60, 50]) / 255, atol=0.02 if detector == "ours" else 0.1)
+    rows = proposal_rows(7, 0, 3, "ours", circles, colours, v_ours, v_flow,
+                         np.array([[[c, 48.0, r]] for c in centres]))
+    assert list(rows["frame"]) == [1, 2, 3] and list(rows["gt_ball"]) == [0, 0, 0] and min(rows["iou"]) > 0.8

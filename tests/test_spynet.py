@@ -1,0 +1,124 @@
+"""SpyNet: exact warping, public-checkpoint loading, odd sizes, training that learns, determinism."""
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from pipeline.errors import DataError
+from pipeline.spynet import SpyNet, backward_warp, endpoint_error, flow_pairs, load_weights, train_spynet
+
+
+def shifted_pairs(n: int, size: int, seed: int, max_shift: float = 3.0):
+    """Smooth random textures and their copies translated by (u, v): img1[y, x] = img2[y + v, x + u]."""
+    rng = np.random.default_rng(seed)
+    pad = 8
+    ones, twos, flows = [], [], []
+    for _ in range(n):
+        noise = rng.uniform(0, 1, (size + 2 * pad, size + 2 * pad, 3)).astype(np.float32)
+        tex = cv2.GaussianBlur(noise, (0, 0), 2.0)
+        tex = np.clip((tex - tex.mean()) / tex.std() * 60 + 128, 0, 255).astype(np.uint8)
+        u, v = rng.uniform(-max_shift, max_shift, 2)
+        moved = cv2.warpAffine(tex, np.float32([[1, 0, u], [0, 1, v]]), tex.shape[1::-1], flags=cv2.INTER_LINEAR)
+        ones.append(tex[pad:-pad, pad:-pad])
+        twos.append(moved[pad:-pad, pad:-pad])
+        flows.append(np.broadcast_to(np.float32([u, v]), (size, size, 2)))
+    return np.stack(ones), np.stack(twos), np.stack(flows).astype(np.float32)
+
+
+def test_backward_warp_integer_shift_is_exact():
+    image = torch.rand(2, 3, 20, 24, generator=torch.Generator().manual_seed(0))
+    flow = torch.zeros(2, 2, 20, 24)
+    flow[:, 0], flow[:, 1] = 2.0, -1.0  # sample at (x + 2, y - 1)
+    warped = backward_warp(image, flow)
+    # grid_sample's float32 coordinate arithmetic leaves ~1e-6 of rounding.
+    torch.testing.assert_close(warped[:, :, 1:, :-2], image[:, :, :-1, 2:], rtol=0, atol=1e-5)
+
+
+def test_warp_agrees_with_the_synthetic_ground_truth():
+    ones, twos, flows = shifted_pairs(4, 48, seed=1)
+    to_t = lambda a: torch.from_numpy(a).permute(0, 3, 1, 2).float()  # noqa: E731
+    back = backward_warp(to_t(twos), to_t(flows))[:, :, 4:-4, 4:-4]
+    assert (back - to_t(ones)[:, :, 4:-4, 4:-4]).abs().mean() < 2.0  # grey levels; shifting by -flow is ~10x worse
+    assert (backward_warp(to_t(twos), -to_t(flows)) - to_t(ones))[:, :, 4:-4, 4:-4].abs().mean() > 10.0
+
+
+@pytest.mark.parametrize("old", [False, True])
+def test_public_key_format_loads_and_gives_identical_flow(tmp_path, old):
+    torch.manual_seed(0)
+    src, dst = SpyNet(), SpyNet()
+    state = src.state_dict()
+    assert "netBasic.5.netBasic.8.weight" in state and "netBasic.0.netBasic.1.weight" not in state
+    if old:
+        state = {k.replace("net", "module"): v for k, v in state.items()}
+    path = tmp_path / "network-test.pytorch"
+    torch.save(state, path)
+    load_weights(dst, path)
+    one, two = torch.rand(1, 3, 64, 64), torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(dst(one, two), src(one, two), rtol=0, atol=0)
+
+
+def test_bad_weight_files_raise_data_error_naming_the_file(tmp_path):
+    model = SpyNet()
+    state = model.state_dict()
+    missing = tmp_path / "missing-key.pytorch"
+    torch.save({k: v for k, v in state.items() if k != "netBasic.3.netBasic.4.bias"}, missing)
+    shape = tmp_path / "wrong-shape.pytorch"
+    torch.save({**state, "netBasic.0.netBasic.0.weight": torch.zeros(32, 6, 7, 7)}, shape)
+    corrupt = tmp_path / "corrupt.pytorch"
+    corrupt.write_bytes(np.random.default_rng(0).bytes(4096))
+    for path in (missing, shape, corrupt, tmp_path / "absent.pytorch"):
+        with pytest.raises(DataError, match=str(path)) as err:
+            load_weights(model, path)
+        assert "\n" not in str(err.value)
+    with pytest.raises(DataError, match="levels"):  # the six-level public file into a five-level net
+        torch.save(state, tmp_path / "six.pytorch")
+        load_weights(SpyNet(levels=5), tmp_path / "six.pytorch")
+
+
+def test_forward_keeps_odd_sizes():
+    model = SpyNet().eval()
+    with torch.no_grad():
+        assert model(torch.rand(2, 3, 100, 70), torch.rand(2, 3, 100, 70)).shape == (2, 2, 100, 70)
+    frames = np.zeros((3, 40, 52, 3), np.uint8)
+    out = flow_pairs(model, frames, frames, batch_size=2)
+    assert out.shape == (3, 40, 52, 2) and out.dtype == np.float32
+
+
+def test_training_learns_translations():
+    ones, twos, flows = shifted_pairs(64, 64, seed=0)
+    t1, t2, tf = shifted_pairs(16, 64, seed=100)
+    torch.manual_seed(0)
+    model = SpyNet(levels=3)
+    before = endpoint_error(flow_pairs(model, t1, t2), tf)
+    zero = endpoint_error(np.zeros_like(tf), tf)
+    history = train_spynet(model, ones, twos, flows, [60, 40, 20], batch_size=8, lr=1e-3, seed=0, progress=False)
+    after = endpoint_error(flow_pairs(model, t1, t2), tf)
+    assert len(history) == 120 and np.isfinite(history).all()
+    assert after < 0.5 * zero and after < 0.5 * before, (zero, before, after)
+
+
+def test_weighted_loss_and_endpoint_error_mask():
+    ones, twos, flows = shifted_pairs(8, 32, seed=2)
+    weights = np.zeros(flows.shape[:3], np.float32)
+    weights[:, 8:24, 8:24] = 4.0
+    history = train_spynet(SpyNet(levels=2), ones, twos, flows, [2, 2], 4, 1e-3, 0, progress=False, weights=weights)
+    assert len(history) == 4 and np.isfinite(history).all()
+    pred, gt = np.zeros((2, 3, 3, 2)), np.zeros((2, 3, 3, 2))
+    pred[0, 0, 0] = [3.0, 4.0]
+    mask = np.zeros((2, 3, 3), bool)
+    mask[0, 0, :2] = True
+    assert endpoint_error(pred, gt) == pytest.approx(5.0 / 18) and endpoint_error(pred, gt, mask) == 2.5
+
+
+def test_training_is_deterministic():
+    ones, twos, flows = shifted_pairs(8, 32, seed=3)
+    states = []
+    for _ in range(2):
+        torch.manual_seed(123)  # same init for both; train_spynet's seed drives the rest
+        model = SpyNet(levels=2)
+        train_spynet(model, ones, twos, flows, [3, 3], batch_size=4, lr=1e-3, seed=7, progress=False)
+        states.append(model.state_dict())
+    for k in states[0]:
+        assert torch.equal(states[0][k], states[1][k]), k
