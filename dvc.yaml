@@ -107,8 +107,20 @@ stages:
   train_ablation:
     matrix:
       setting: ${grid.ablation.settings}
-      flow: ${grid.flows}
+      flow: ${grid.ablation.flows}
       input: ${grid.ablation.inputs}
+    cmd: *train_cmd
+    deps: *train_deps
+    params: *train_params
+    outs: *train_outs
+    metrics: *train_metrics
+    plots: *train_plots
+
+  train_variants:
+    matrix:
+      setting: ${grid.variants.settings}
+      flow: ${grid.variants.flows}
+      input: ${grid.variants.inputs}
     cmd: *train_cmd
     deps: *train_deps
     params: *train_params
@@ -153,8 +165,20 @@ stages:
   evaluate_ablation:
     matrix:
       setting: ${grid.ablation.settings}
-      flow: ${grid.flows}
+      flow: ${grid.ablation.flows}
       input: ${grid.ablation.inputs}
+      estimator: ${grid.estimators}
+    cmd: *evaluate_cmd
+    deps: *evaluate_deps
+    params: *evaluate_params
+    metrics: *evaluate_metrics
+    plots: *evaluate_plots
+
+  evaluate_variants:
+    matrix:
+      setting: ${grid.variants.settings}
+      flow: ${grid.variants.flows}
+      input: ${grid.variants.inputs}
       estimator: ${grid.estimators}
     cmd: *evaluate_cmd
     deps: *evaluate_deps

@@ -66,9 +66,19 @@ grid:
   ablation:
     settings:
     - friction
+    flows:
+    - farneback
+    - spynet
     inputs:
     - flow
+  variants:
+    settings:
+    - friction
+    flows:
+    - farneback
+    inputs:
     - buffer
+    - buffer_flow-fullframe
 buffer:
   q: 3
   future: 20
@@ -79,14 +89,14 @@ generate:
   max_speed: 2.5
   initial_spin: zero
   sims:
-    train: 100
-    val: 20
-    test: 40
+    train: 64
+    val: 16
+    test: 24
 flow:
   windows:
     train: 4
     val: 2
-    test: 4
+    test: 2
   farneback:
     pyr_scale: 0.5
     levels: 3
@@ -98,23 +108,23 @@ flow:
   spynet:
     weights: null
     levels: 6
-    scale: 0.5
+    scale: 0.375
     train:
       max_sims: 0
       pairs_per_sim: 4
-      crop: 64
+      crop: 48
       iterations:
-      - 100
-      - 100
-      - 150
-      - 200
-      - 300
       - 400
-      batch_size: 8
-      lr: 0.001
+      - 400
+      - 400
+      - 300
+      - 300
+      - 300
+      batch_size: 4
+      lr: 0.0003
       moving_weight: 10
 train:
-  epochs: 3
+  epochs: 2
   iterations: 200
   batch_size: 8
   lr: 0.1
@@ -122,7 +132,7 @@ train:
   weight_decay: 0.0001
   poly_power: 1.0
   crop: 128
-  size: 64
+  size: 48
 parallel:
   n_jobs: 2
   backend: loky

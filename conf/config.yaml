@@ -14,10 +14,18 @@ grid:
   settings: [mass, friction, material, mass_friction]
   flows: [farneback, spynet]
   estimators: [ours, thesis]
-  # The thesis's input ablation (Table 5.6), besides buffer_flow on every setting.
+  # The thesis's input ablation (Table 5.6), besides buffer_flow on every setting:
+  # the flow-only input with each flow method ...
   ablation:
     settings: [friction]
-    inputs: [flow, buffer]
+    flows: [farneback, spynet]
+    inputs: [flow]
+  # ... and inputs that do not depend on the flow method: the buffer only, and the
+  # full frame resized instead of the crop (what cropping costs).
+  variants:
+    settings: [friction]
+    flows: [farneback]
+    inputs: [buffer, buffer_flow-fullframe]
 
 # The frames a prediction sees (t+1 .. t+q) and how far ahead it is scored.
 buffer:
@@ -31,15 +39,15 @@ generate:
   max_speed: 2.5        # start velocities ~ U(-max_speed, max_speed) m/s in x and y
   initial_spin: zero    # zero (spheres slide, then roll) | rolling (omega = z x v / r)
   sims:
-    train: 100
-    val: 20
-    test: 40
+    train: 64
+    val: 16
+    test: 24
 
 flow:
   windows:              # buffer windows per simulation, drawn uniformly from the valid starts
     train: 4
     val: 2
-    test: 4
+    test: 2
   farneback:            # OpenCV's standard parameters
     pyr_scale: 0.5
     levels: 3
@@ -51,19 +59,19 @@ flow:
   spynet:
     weights: null       # a public checkpoint (path or URL, sniklaus format); null: train our own
     levels: 6           # the public checkpoints have 6 levels
-    scale: 0.5          # frames are resized by this before SpyNet (1.0 on a GPU)
+    scale: 0.375        # frames are resized by this before SpyNet (256 -> 96 px; 1.0 on a GPU)
     train:
       max_sims: 0       # 0: every train simulation of grid.settings
       pairs_per_sim: 4  # consecutive-frame pairs per simulation, both directions
-      crop: 64          # training crop (pixels at SpyNet scale) centred near a sphere; 0: whole frame
-      iterations: [100, 100, 150, 200, 300, 400]   # per level, coarse to fine
-      batch_size: 8
-      lr: 0.001
+      crop: 48          # levels larger than this train on a random crop (pixels at SpyNet scale); 0: never
+      iterations: [400, 400, 400, 300, 300, 300]   # per level, coarse to fine
+      batch_size: 4
+      lr: 0.0003
       moving_weight: 10 # loss weight of sphere pixels against background pixels
 
 # The label classifier (thesis section 4.4): ResNet18, SGD, polynomial decay.
 train:
-  epochs: 3
+  epochs: 2
   iterations: 200       # per epoch
   batch_size: 8
   lr: 0.1
@@ -71,7 +79,7 @@ train:
   weight_decay: 0.0001
   poly_power: 1.0
   crop: 128             # frame pixels around the proposal's q centres; 0: the full frame
-  size: 64              # network input size (the crop is resized to it)
+  size: 48              # network input size (the crop is resized to it)
 
 # Local workers (joblib). Output is identical for any n_jobs.
 parallel:

@@ -22,6 +22,17 @@ import numpy as np
 import pandas as pd
 
 INPUTS = ("buffer_flow", "flow", "buffer")
+FULL_FRAME = "-fullframe"  # an input name's suffix: the full frame resized, not a crop (the crop's cost)
+
+
+def parse_input(name: str) -> tuple[str, bool]:
+    """'buffer_flow' -> ('buffer_flow', False); 'buffer_flow-fullframe' -> ('buffer_flow', True)."""
+    kind = name.removesuffix(FULL_FRAME)
+    if kind not in INPUTS:
+        from pipeline.errors import ConfigError
+        raise ConfigError(f"grid inputs: unknown input {name!r}; expected one of {', '.join(INPUTS)}"
+                          f" (optionally with {FULL_FRAME})")
+    return kind, name != kind
 FLOW_SCALE = 10.0  # pixels per frame -> order-one network inputs
 
 

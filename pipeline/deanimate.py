@@ -67,7 +67,7 @@ class Deanimator:
     def classify(self, frames, forward, circles) -> np.ndarray:
         if circles.shape[1] == 0:
             return np.zeros(0, dtype=np.int64)
-        kind, crop, size = self.meta["input"], int(self.meta["crop"]), int(self.meta["size"])
+        kind, crop, size = self.meta["kind"], int(self.meta["crop"]), int(self.meta["size"])
         x = np.stack([proposal_input(frames, forward, circles[:, k], kind, crop, size) for k in range(circles.shape[1])])
         with torch.no_grad():
             return self.cnn(torch.from_numpy(x)).argmax(1).numpy()

@@ -248,6 +248,7 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
 
     Returns grayscale-as-RGB images at the SpyNet scale (N, h, w, 3) twice, flows (N, h, w, 2)
     and per-pixel loss weights (N, h, w) that count sphere pixels `moving_weight` times.
+    Whole frames: train_spynet crops the fine levels itself (flow.spynet.train.crop).
     """
     from tqdm import tqdm
 
@@ -276,13 +277,6 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
                     x, y = (cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (x, y))
                     f = cv2.resize(f, size, interpolation=cv2.INTER_AREA) * np.float32(scale)
                     m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
-                crop = int(tr["crop"])
-                if crop:  # a window centred near a random sphere: the pixels that carry motion
-                    h, w = x.shape
-                    cx, cy = centres[rng.integers(len(centres)), src] * scale + rng.uniform(-crop / 4, crop / 4, 2)
-                    x0 = int(np.clip(round(cx - crop / 2), 0, w - crop))
-                    y0 = int(np.clip(round(cy - crop / 2), 0, h - crop))
-                    x, y, f, m = (im[y0:y0 + crop, x0:x0 + crop] for im in (x, y, f, m))
                 ones.append(x)
                 twos.append(y)
                 flows.append(f)

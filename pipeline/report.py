@@ -14,6 +14,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 THESIS = ROOT / "reference" / "thesis_results.json"
 STEPS = ("1", "5", "10", "20")
+INPUT_KINDS = ("buffer_flow", "flow", "buffer")
 
 
 def fmt(x, digits=4) -> str:
@@ -175,19 +176,39 @@ def markdown(params: dict, res: Results) -> str:
                 "state with the CNN's labels, and ours.", "",
                 table(["setting", "start state", *(f"pos {k}" for k in STEPS)], rows), ""]
 
-    ab = params["grid"]["ablation"]
+    ab, var = params["grid"]["ablation"], params["grid"]["variants"]
     out += ["## Input ablation (Table 5.6)", ""]
     rows = []
     for s in ab["settings"]:
-        for flow in flows:
-            for kind in ["buffer_flow", *ab["inputs"]]:
-                key = "buffer" if kind == "buffer" else f"{flow}/{kind}"
-                m = res.eval(s, flow, kind)
-                pub = thesis["input_ablation_friction"].get(key, {}) if s == "friction" else {}
+        cells = [(flow, kind) for flow in flows for kind in ("buffer_flow", *ab["inputs"])]
+        cells += [(flow, kind) for flow in var["flows"] for kind in var["inputs"] if kind in INPUT_KINDS]
+        for flow, kind in cells:
+            key = "buffer" if kind == "buffer" else f"{flow}/{kind}"
+            pub = thesis["input_ablation_friction"].get(key, {}) if s == "friction" else {}
+            for e in estimators:
+                m = res.eval(s, flow, kind, e)
                 if m:
-                    rows.append([s, flow, kind, f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}",
+                    rows.append([s, flow, kind, e, f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}",
                                  fmt(m["label_accuracy"]), fmt(pub.get("label_accuracy"))])
-    out += [table(["setting", "flow (proposals)", "CNN input", "time (s)", "label acc", "published label acc"], rows), ""]
+    out += [table(["setting", "flow", "CNN input", "estimator", "time (s)", "label acc", "published label acc"], rows), ""]
+
+    rows = []
+    for s in var["settings"]:
+        for flow in var["flows"]:
+            for kind in var["inputs"]:
+                base = kind.removesuffix("-fullframe")
+                if base == kind:
+                    continue
+                crop, full = res.eval(s, flow, base), res.eval(s, flow, kind)
+                if crop and full:
+                    rows.append([s, flow, base, fmt(crop["label_accuracy"]), fmt(full["label_accuracy"]),
+                                 fmt(crop["label_accuracy"] - full["label_accuracy"])])
+    tr = params["train"]
+    out += ["## What cropping costs", "",
+            f"The CPU profile feeds the CNN a {tr['crop']}-pixel crop around the proposal's q centres resized to "
+            f"{tr['size']} px; the thesis fed full frames. Same network, same training budget, the full frame "
+            f"resized to {tr['size']} px instead (label accuracy, our estimator):", "",
+            table(["setting", "flow", "input", "crop", "full frame", "crop - full"], rows), ""]
 
     out += ["## Optical flow end-point error", "",
             "Test split, against ground-truth flow (a sphere's pixels move with its projected centre; background 0), "

@@ -58,15 +58,13 @@ class Basic(nn.Module):
             layers += [nn.Conv2d(c_in, c_out, kernel_size=7, stride=1, padding=3), nn.ReLU()]
         self.netBasic = nn.Sequential(*layers[:-1])  # convs at 0, 2, 4, 6, 8, as in the checkpoints
         # Init for training from scratch: He for the hidden convs (PyTorch's default shrinks the
-        # signal ~2.4x a layer and training idles longer); a small last conv, so a fresh level
-        # adds little noise to the coarser flow (an all-zero one idled longer still); zero on the
-        # input-flow channels, which level 0 never sees, so a level copied from it ignores them.
+        # signal ~2.4x a layer and training idles longer), and zero on the input-flow channels:
+        # level 0 never sees a nonzero flow, so a level warm-started from it ignores them at first.
         convs = list(self.netBasic)[::2]
-        for conv in convs:
+        for conv in convs[:-1]:
             nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
             nn.init.zeros_(conv.bias)
         with torch.no_grad():
-            convs[-1].weight.mul_(0.1)
             convs[0].weight[:, 6:].zero_()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -137,6 +135,8 @@ def load_weights(model: SpyNet, source: str | os.PathLike) -> SpyNet:
         raise
     except Exception as e:  # unpickling, zip and I/O errors all mean the same thing here
         raise DataError(f"{source}: not a readable SpyNet state dict ({type(e).__name__})") from e
+    if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
+        state = state["state_dict"]  # a checkpoint wrapping the state dict, as torch.save({...}) writes
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise DataError(f"{source}: not a SpyNet state dict (expected a dict of tensors)")
     state = {k.replace("module", "net"): v for k, v in state.items()}  # older checkpoints: moduleBasic.*
@@ -179,13 +179,21 @@ def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_si
 def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows: np.ndarray,
                  levels_iterations: list[int], batch_size: int, lr: float, seed: int,
                  progress: bool = True, weights: np.ndarray | None = None,
-                 warm_start: bool = True) -> list[float]:
+                 warm_start: bool = True, crop: int = 0) -> list[float]:
     """Train level by level, coarse to fine, as the paper did; returns the per-iteration loss.
 
     Level k's Basic learns alone (coarser levels frozen, finer ones not run) at its own
     resolution, against the ground truth avg-pooled and divided by the pooling factor.
     The loss is the mean end-point error, weighted per pixel by `weights` (N, H, W) if given
     (so moving-object pixels can count more). A level with 0 iterations is left as it is.
+    warm_start: a level starts from the coarser level's trained weights (the same residual
+    task at another scale), so the expensive fine levels need few iterations; pass False
+    to fine-tune loaded weights. Measured on 64x64 shifted textures, batch 8: from scratch
+    the coarsest level idles ~100-400 iterations before its loss falls, lr 3e-4 learned
+    fastest (1e-3 often stalled), and with under ~1000 pairs it memorises them.
+    crop: a level larger than this trains on a random crop of it (after the coarser levels
+    ran on the whole image, so large motions still come from full-image context): the
+    fine levels cost the most and learn a local correction.
     """
     _check_frames(images1, images2)
     n, h, w = images1.shape[:3]
@@ -217,16 +225,26 @@ def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows:
             twos = model.pyramid(_images(images2[idx], device), top=k)
             with torch.no_grad():
                 coarse = model.coarse_to_fine(ones[:k], twos[:k])
-            pred = model.refine(k, ones[k], twos[k], coarse)
+                size = ones[k].shape[2:]
+                up = (ones[k].new_zeros(batch_size, 2, *size) if coarse is None else
+                      F.interpolate(coarse, size=size, mode="bilinear", align_corners=True) * 2.0)
+                warped = backward_warp(twos[k], up)
             target = torch.from_numpy(flows[idx]).to(device).permute(0, 3, 1, 2).float()
             target = F.avg_pool2d(target, scale) / scale if scale > 1 else target
-            epe = torch.sqrt(((pred - target) ** 2).sum(dim=1) + 1e-8)  # eps: finite gradient at 0
-            if weights is None:
-                loss = epe.mean()
-            else:
+            wt = None
+            if weights is not None:
                 wt = torch.from_numpy(weights[idx]).to(device).float()[:, None]
-                wt = (F.avg_pool2d(wt, scale) if scale > 1 else wt)[:, 0]
-                loss = (wt * epe).sum() / wt.sum().clamp_min(1e-8)
+                wt = F.avg_pool2d(wt, scale) if scale > 1 else wt
+            one, parts = ones[k], [warped, up, target, wt]
+            if crop and max(size) > crop:
+                y0 = int(torch.randint(size[0] - crop + 1, (1,), generator=gen))
+                x0 = int(torch.randint(size[1] - crop + 1, (1,), generator=gen))
+                cut = lambda t: None if t is None else t[:, :, y0:y0 + crop, x0:x0 + crop]  # noqa: E731
+                one, parts = cut(one), [cut(t) for t in parts]
+            warped, up, target, wt = parts
+            pred = up + model.netBasic[k](torch.cat([one, warped, up], dim=1))
+            epe = torch.sqrt(((pred - target) ** 2).sum(dim=1) + 1e-8)  # eps: finite gradient at 0
+            loss = epe.mean() if wt is None else (wt[:, 0] * epe).sum() / wt.sum().clamp_min(1e-8)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()

@@ -25,12 +25,12 @@ def read_proposals(path: Path | str, detector: str) -> pd.DataFrame:
     return table[table["detector"] == detector]
 
 
-def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, progress: bool = True):
+def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, tr: dict, progress: bool = True):
     """(inputs (N, C, S, S) float32, labels (N,) int64) of the matched `ours` proposals of a split."""
     from joblib import Parallel, delayed
     from tqdm import tqdm
 
-    q, tr = int(params["buffer"]["q"]), params["train"]
+    q = int(params["buffer"]["q"])
     table = read_proposals(Path("data/proposals") / setting / flow / f"{split}.parquet", "ours")
     table = table[table["gt_ball"] >= 0]
     if table.empty:

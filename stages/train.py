@@ -8,7 +8,7 @@ import torch
 from dvclive import Live
 
 from pipeline.cnn import save_checkpoint
-from pipeline.cnn_inputs import INPUTS
+from pipeline.cnn_inputs import parse_input
 from pipeline.config import load_params
 from pipeline.errors import ConfigError
 from pipeline.scene import check_setting, label_table
@@ -25,15 +25,14 @@ def main() -> None:
     args = parser.parse_args()
     params = load_params(args.params)
     check_setting(args.setting)
-    if args.input not in INPUTS:
-        raise ConfigError(f"grid.inputs: unknown input {args.input!r}; expected one of {', '.join(INPUTS)}")
-    tr = params["train"]
+    kind, full_frame = parse_input(args.input)
+    tr = dict(params["train"], crop=0) if full_frame else params["train"]
     for key in ("epochs", "iterations", "batch_size", "size"):
         if int(tr[key]) <= 0:
             raise ConfigError(f"train.{key}: must be positive, got {tr[key]}")
     torch.set_num_threads(int(params["parallel"]["n_jobs"]))
-    x, y = build_dataset(args.setting, args.flow, "train", params, args.input)
-    xv, yv = build_dataset(args.setting, args.flow, "val", params, args.input)
+    x, y = build_dataset(args.setting, args.flow, "train", params, kind, tr)
+    xv, yv = build_dataset(args.setting, args.flow, "val", params, kind, tr)
     labels = label_table(args.setting, params["world"])
     name = f"{args.setting}/{args.flow}/{args.input}"
     with Live(dir=f"dvclive/{name}", dvcyaml=None, save_dvc_exp=False, report=None) as live:
@@ -44,7 +43,7 @@ def main() -> None:
     out = Path("models") / name
     out.mkdir(parents=True, exist_ok=True)
     save_checkpoint(out / "model.pt", model, {
-        "setting": args.setting, "flow": args.flow, "input": args.input, "q": int(params["buffer"]["q"]),
+        "setting": args.setting, "flow": args.flow, "input": args.input, "kind": kind, "q": int(params["buffer"]["q"]),
         "channels": int(x.shape[1]), "crop": int(tr["crop"]), "size": int(tr["size"]), "labels": labels,
     })
     print(json.dumps({"model": str(out / "model.pt"), "train_samples": len(x), "val_accuracy": val_acc}))

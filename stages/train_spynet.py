@@ -35,7 +35,7 @@ def main() -> None:
         tr = sp["train"]
         ones, twos, flows, weights = spynet_training_set(params, Path(args.sims))
         history = train_spynet(model, ones, twos, flows, [int(i) for i in tr["iterations"]], int(tr["batch_size"]),
-                               float(tr["lr"]), int(params["seed"]), weights=weights)
+                               float(tr["lr"]), int(params["seed"]), weights=weights, crop=int(tr["crop"]))
         summary = {"source": "trained", "pairs": len(ones), "final_loss": history[-1] if history else None}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

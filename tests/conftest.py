@@ -38,6 +38,10 @@ def stage_env() -> dict:
     env = dict(os.environ)
     env["PATH"] = f"{BIN}{os.pathsep}{env.get('PATH', '')}"
     env["PYTHONPATH"] = str(ROOT)
+    for key in ("GIT_AUTHOR_NAME", "GIT_COMMITTER_NAME"):  # `dvc exp run` commits; CI may have no identity
+        env.setdefault(key, "pipeline tests")
+    for key in ("GIT_AUTHOR_EMAIL", "GIT_COMMITTER_EMAIL"):
+        env.setdefault(key, "tests@localhost")
     return env
 
 

@@ -58,7 +58,7 @@ def test_flow_proposals_models_metrics(repo):
                                   "inference_s", "flow_epe", "reference"}
                 assert set(m["position_error"]) == {"1", "5", "10", "20"}
                 assert set(m["inference_s"]["breakdown"]) == {"flow", "detection", "cnn", "physics"}
-    for kind in SMOKE["grid"]["ablation"]["inputs"]:
+    for kind in SMOKE["grid"]["ablation"]["inputs"] + SMOKE["grid"]["variants"]["inputs"]:
         assert (repo / "metrics" / "friction" / "farneback" / kind / "ours.json").is_file()
     assert (repo / "dvclive" / "mass" / "farneback" / "buffer_flow" / "plots" / "metrics" / "train" / "loss.tsv").is_file()
 
@@ -85,7 +85,8 @@ def test_changing_lr_touches_only_train_evaluate_report(repo):
     (repo / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     status = json.loads(dvc("status", "--json", cwd=repo))
     changed = {name.split("@")[0] for name in status}
-    assert changed == {"train", "train_ablation", "evaluate", "evaluate_ablation", "report"}, changed
+    # Only the stages that read `train` are out of date; evaluate and report follow from their outputs.
+    assert changed == {"train", "train_ablation", "train_variants"}, changed
     # Rerun one branch of the grid; metrics diff shows what moved.
     dvc("repro", "--single-item", "train@mass-farneback-buffer_flow",
         "evaluate@mass-farneback-buffer_flow-ours", cwd=repo)

@@ -46,7 +46,7 @@ def checkpoint(tmp_path, setting="mass", kind="buffer_flow"):
     params = composed()
     model = build_model(13, 3)
     path = tmp_path / "model.pt"
-    save_checkpoint(path, model, {"setting": setting, "flow": "farneback", "input": kind, "q": 3, "channels": 13,
+    save_checkpoint(path, model, {"setting": setting, "flow": "farneback", "input": kind, "kind": kind, "q": 3, "channels": 13,
                                   "crop": 128, "size": 64, "labels": label_table(setting, params["world"])})
     return path
 

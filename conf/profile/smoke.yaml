@@ -2,6 +2,8 @@
 # Seconds to minutes: what the end-to-end tests run (every stage, tiny sizes).
 grid:
   settings: [mass, friction]
+  ablation:
+    flows: [farneback]
 camera:
   width: 128
   height: 128
@@ -16,6 +18,7 @@ flow:
     val: 1
     test: 1
   spynet:
+    scale: 0.5
     train:
       pairs_per_sim: 2
       crop: 32
