@@ -44,6 +44,7 @@ stages:
       - pipeline/flow.py
       - pipeline/spynet.py
       - pipeline/windows.py
+      - pipeline/dataset.py
       - data/sims/${item.setting}
       - models/spynet   # read by the spynet entries only (a matrix has one deps list)
     params:
@@ -67,6 +68,10 @@ stages:
       - pipeline/proposals.py
       - pipeline/detection.py
       - pipeline/metrics.py
+      - pipeline/flow.py
+      - pipeline/physics.py
+      - pipeline/dataset.py
+      - pipeline/camera.py
       - data/sims/${item.setting}
       - data/flow/${item.setting}/${item.flow}
     params:
@@ -87,6 +92,9 @@ stages:
       - stages/train.py
       - pipeline/training.py
       - pipeline/cnn.py
+      - pipeline/cnn_inputs.py
+      - pipeline/flow.py
+      - pipeline/dataset.py
       - data/sims/${item.setting}
       - data/flow/${item.setting}/${item.flow}
       - data/proposals/${item.setting}/${item.flow}
@@ -144,6 +152,14 @@ stages:
       - pipeline/proposals.py
       - pipeline/detection.py
       - pipeline/physics.py
+      - pipeline/cnn.py
+      - pipeline/cnn_inputs.py
+      - pipeline/flow.py
+      - pipeline/spynet.py
+      - pipeline/metrics.py
+      - pipeline/windows.py
+      - pipeline/camera.py
+      - pipeline/dataset.py
       - data/sims/${item.setting}
       - models/${item.setting}/${item.flow}/${item.input}
       - models/spynet
@@ -192,6 +208,9 @@ stages:
       - stages/report.py
       - pipeline/report.py
       - reference/thesis_results.json
+      - pipeline/deanimate.py
+      - pipeline/cnn.py
+      - pipeline/generate.py
       - metrics
       - models
     params:
