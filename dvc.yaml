@@ -51,6 +51,7 @@ stages:
       - seed
       - buffer
       - flow.windows
+      - flow.backward_splits
       - flow.${item.flow}
     outs:
       - data/flow/${item.setting}/${item.flow}
@@ -72,10 +73,12 @@ stages:
       - pipeline/physics.py
       - pipeline/dataset.py
       - pipeline/camera.py
+      - pipeline/scene.py
       - data/sims/${item.setting}
       - data/flow/${item.setting}/${item.flow}
     params:
       - buffer.q
+      - world
     outs:
       - data/proposals/${item.setting}/${item.flow}
     metrics:
@@ -141,10 +144,8 @@ stages:
       setting: ${grid.settings}
       flow: ${grid.flows}
       input: [buffer_flow]
-      estimator: ${grid.estimators}
-    cmd: &evaluate_cmd >-
-      python -m stages.evaluate --setting ${item.setting} --flow ${item.flow}
-      --input ${item.input} --estimator ${item.estimator}
+    # One stage scores both estimators (ours, the thesis's) on the same windows, with the same CNN.
+    cmd: &evaluate_cmd python -m stages.evaluate --setting ${item.setting} --flow ${item.flow} --input ${item.input}
     deps: &evaluate_deps
       - stages/evaluate.py
       - pipeline/evaluation.py
@@ -171,10 +172,15 @@ stages:
       - world
       - camera.sphere_segments
     metrics: &evaluate_metrics
-      - metrics/${item.setting}/${item.flow}/${item.input}/${item.estimator}.json:
+      - metrics/${item.setting}/${item.flow}/${item.input}/ours.json:
+          cache: false
+      - metrics/${item.setting}/${item.flow}/${item.input}/thesis.json:
           cache: false
     plots: &evaluate_plots
-      - metrics/${item.setting}/${item.flow}/${item.input}/${item.estimator}_steps.csv:
+      - metrics/${item.setting}/${item.flow}/${item.input}/ours_steps.csv:
+          x: step
+          cache: false
+      - metrics/${item.setting}/${item.flow}/${item.input}/thesis_steps.csv:
           x: step
           cache: false
 
@@ -183,7 +189,6 @@ stages:
       setting: ${grid.ablation.settings}
       flow: ${grid.ablation.flows}
       input: ${grid.ablation.inputs}
-      estimator: ${grid.estimators}
     cmd: *evaluate_cmd
     deps: *evaluate_deps
     params: *evaluate_params
@@ -195,7 +200,6 @@ stages:
       setting: ${grid.variants.settings}
       flow: ${grid.variants.flows}
       input: ${grid.variants.inputs}
-      estimator: ${grid.estimators}
     cmd: *evaluate_cmd
     deps: *evaluate_deps
     params: *evaluate_params

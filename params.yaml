@@ -60,9 +60,6 @@ grid:
   flows:
   - farneback
   - spynet
-  estimators:
-  - ours
-  - thesis
   ablation:
     settings:
     - friction
@@ -89,14 +86,16 @@ generate:
   max_speed: 2.5
   initial_spin: zero
   sims:
-    train: 64
-    val: 16
-    test: 24
+    train: 48
+    val: 12
+    test: 20
 flow:
   windows:
     train: 4
     val: 2
     test: 2
+  backward_splits:
+  - test
   farneback:
     pyr_scale: 0.5
     levels: 3
@@ -108,26 +107,26 @@ flow:
   spynet:
     weights: null
     levels: 6
-    scale: 0.375
+    scale: 0.25
     train:
       max_sims: 0
       pairs_per_sim: 4
       crop: 48
       iterations:
-      - 400
-      - 400
-      - 400
       - 300
       - 300
       - 300
+      - 200
+      - 200
+      - 200
       batch_size: 4
       lr: 0.0003
       moving_weight: 10
 train:
-  epochs: 2
-  iterations: 200
+  epochs: 1
+  iterations: 100
   batch_size: 8
-  lr: 0.1
+  lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
   poly_power: 1.0

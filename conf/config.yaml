@@ -13,7 +13,6 @@ seed: 0
 grid:
   settings: [mass, friction, material, mass_friction]
   flows: [farneback, spynet]
-  estimators: [ours, thesis]
   # The thesis's input ablation (Table 5.6), besides buffer_flow on every setting:
   # the flow-only input with each flow method ...
   ablation:
@@ -39,15 +38,16 @@ generate:
   max_speed: 2.5        # start velocities ~ U(-max_speed, max_speed) m/s in x and y
   initial_spin: zero    # zero (spheres slide, then roll) | rolling (omega = z x v / r)
   sims:
-    train: 64
-    val: 16
-    test: 24
+    train: 48
+    val: 12
+    test: 20
 
 flow:
   windows:              # buffer windows per simulation, drawn uniformly from the valid starts
     train: 4
     val: 2
     test: 2
+  backward_splits: [test]  # splits that also store backward flows: only the thesis's backtracking reads them
   farneback:            # OpenCV's standard parameters
     pyr_scale: 0.5
     levels: 3
@@ -59,22 +59,22 @@ flow:
   spynet:
     weights: null       # a public checkpoint (path or URL, sniklaus format); null: train our own
     levels: 6           # the public checkpoints have 6 levels
-    scale: 0.375        # frames are resized by this before SpyNet (256 -> 96 px; 1.0 on a GPU)
+    scale: 0.25         # frames are resized by this before SpyNet (256 -> 64 px; 1.0 on a GPU)
     train:
       max_sims: 0       # 0: every train simulation of grid.settings
       pairs_per_sim: 4  # consecutive-frame pairs per simulation, both directions
       crop: 48          # levels larger than this train on a random crop (pixels at SpyNet scale); 0: never
-      iterations: [400, 400, 400, 300, 300, 300]   # per level, coarse to fine
+      iterations: [300, 300, 300, 200, 200, 200]   # per level, coarse to fine
       batch_size: 4
       lr: 0.0003
       moving_weight: 10 # loss weight of sphere pixels against background pixels
 
 # The label classifier (thesis section 4.4): ResNet18, SGD, polynomial decay.
 train:
-  epochs: 2
-  iterations: 200       # per epoch
+  epochs: 1
+  iterations: 100       # per epoch
   batch_size: 8
-  lr: 0.1
+  lr: 0.01              # the thesis's 0.1 diverges or collapses to one class from scratch here (README)
   momentum: 0.9
   weight_decay: 0.0001
   poly_power: 1.0

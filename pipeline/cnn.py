@@ -16,6 +16,22 @@ def build_model(in_channels: int, num_labels: int) -> nn.Module:
     return model
 
 
+def fuse_batch_norm(model: nn.Module) -> nn.Module:
+    """An eval-mode ResNet with every BatchNorm folded into the conv before it: the same outputs (to
+    float rounding) at about half the CPU time, since small inputs make ResNet18 per-op-bound."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    model = model.eval()
+    model.conv1, model.bn1 = fuse_conv_bn_eval(model.conv1, model.bn1), nn.Identity()
+    for layer in (model.layer1, model.layer2, model.layer3, model.layer4):
+        for block in layer:
+            block.conv1, block.bn1 = fuse_conv_bn_eval(block.conv1, block.bn1), nn.Identity()
+            block.conv2, block.bn2 = fuse_conv_bn_eval(block.conv2, block.bn2), nn.Identity()
+            if block.downsample is not None:
+                block.downsample = nn.Sequential(fuse_conv_bn_eval(block.downsample[0], block.downsample[1]))
+    return model
+
+
 def save_checkpoint(path, model: nn.Module, meta: dict) -> None:
     import os
     tmp = str(path) + ".tmp"

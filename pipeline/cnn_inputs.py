@@ -36,14 +36,9 @@ def parse_input(name: str) -> tuple[str, bool]:
 FLOW_SCALE = 10.0  # pixels per frame -> order-one network inputs
 
 
-def channels(kind: str, q: int) -> int:
-    return {"buffer_flow": 3 * q + 2 * (q - 1), "flow": 2 * (q - 1), "buffer": 3 * q}[kind]
-
-
-def _window(image: np.ndarray, cx: float, cy: float, crop: int) -> np.ndarray:
-    """crop x crop pixels centred at (cx, cy), zero outside the image."""
+def _window(image: np.ndarray, x0: int, y0: int, crop: int) -> np.ndarray:
+    """crop x crop pixels from (x0, y0) on, zero outside the image."""
     h, w = image.shape[:2]
-    x0, y0 = int(round(cx - crop / 2)), int(round(cy - crop / 2))
     out = np.zeros((crop, crop, *image.shape[2:]), dtype=image.dtype)
     sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + crop, w), min(y0 + crop, h)
     if sx1 > sx0 and sy1 > sy0:
@@ -62,20 +57,25 @@ def proposal_input(frames: list[np.ndarray], flows: list[np.ndarray], circles: n
     """One proposal's network input (C, size, size) float32.
 
     frames: the q buffer frames (H, W, 3) uint8; flows: the q-1 forward flows (H, W, 2);
-    circles: (q, 3) the proposal's circle in each buffer frame.
+    circles: (q, 3) the proposal's circle in each buffer frame. Cropping first, then
+    masking in crop coordinates, costs a crop's pixels rather than a frame's.
     """
     h, w = frames[0].shape[:2]
-    cx, cy = circles[:, 0].mean(), circles[:, 1].mean()
+    if crop:
+        x0 = int(round(circles[:, 0].mean() - crop / 2))
+        y0 = int(round(circles[:, 1].mean() - crop / 2))
+        view, shape = (lambda image: _window(image, x0, y0, crop)), (crop, crop)
+    else:
+        x0 = y0 = 0
+        view, shape = (lambda image: image), (h, w)
     planes = []
     if kind in ("buffer_flow", "buffer"):
         for frame, (x, y, r) in zip(frames, circles):
-            planes.append(frame.astype(np.float32) / 255.0 * disc((h, w), x, y, r)[..., None])
+            planes.append(view(frame).astype(np.float32) / 255.0 * disc(shape, x - x0, y - y0, r)[..., None])
     if kind in ("buffer_flow", "flow"):
         for flow, (x, y, r) in zip(flows, circles[:-1]):
-            planes.append(flow.astype(np.float32) / FLOW_SCALE * disc((h, w), x, y, r)[..., None])
+            planes.append(view(flow).astype(np.float32) / FLOW_SCALE * disc(shape, x - x0, y - y0, r)[..., None])
     stack = np.concatenate(planes, axis=-1)
-    if crop:
-        stack = _window(stack, cx, cy, crop)
     if stack.shape[0] != size:
         stack = np.stack([cv2.resize(stack[..., c], (size, size), interpolation=cv2.INTER_AREA)
                           for c in range(stack.shape[-1])], axis=-1)
@@ -89,7 +89,7 @@ def sim_inputs(sim_dir: Path, flow_path: Path, rows: pd.DataFrame, q: int, kind:
 
     rows = rows.sort_values(["window", "proposal", "frame"])
     ids = sorted(set(rows["frame"].tolist()))
-    sim = load_simulation(sim_dir, frame_ids=ids)
+    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
     frames = dict(zip(ids, sim.frames))
     flows = FlowFile(flow_path) if kind != "buffer" else None
     xs, ys = [], []

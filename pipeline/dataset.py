@@ -141,8 +141,11 @@ def load_states(folder: Path, num_balls: int, num_frames: int) -> np.ndarray:
     return states
 
 
-def load_simulation(folder: Path | str, images: bool = True, frame_ids=None) -> Simulation:
-    """Load and validate one simulation folder; any defect raises DataError naming the file."""
+def load_simulation(folder: Path | str, images: bool = True, frame_ids=None, with_masks: bool = True) -> Simulation:
+    """Load and validate one simulation folder; any defect raises DataError naming the file.
+
+    frame_ids: only these frames (`frames[k]` is frame `frame_ids[k]`); with_masks=False skips the masks.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise DataError(f"{folder}: simulation folder is missing")
@@ -156,14 +159,16 @@ def load_simulation(folder: Path | str, images: bool = True, frame_ids=None) -> 
         ids = range(T) if frame_ids is None else frame_ids
         shape = (int(info["height"]), int(info["width"]))
         frames, masks = [], []
+        kinds = (("timestep", frames), ("mask", masks)) if with_masks else (("timestep", frames),)
         for j in ids:
-            for kind, out in (("timestep", frames), ("mask", masks)):
+            for kind, out in kinds:
                 path = folder / f"{kind}-{j}.png"
                 img = read_png(path, color=kind == "timestep")
                 if img.shape[:2] != shape or (kind == "mask" and img.ndim != 2):
                     raise DataError(f"{path}: size {img.shape} differs from {shape[1]}x{shape[0]} in info.json")
                 out.append(img)
-        frames, masks = np.stack(frames), np.stack(masks)
-        if masks.max(initial=0) > n:
+        frames = np.stack(frames)
+        masks = np.stack(masks) if with_masks else None
+        if masks is not None and masks.max(initial=0) > n:
             raise DataError(f"{folder}: masks hold ids above num_balls={n}")
     return Simulation(folder, info, camera, balls, states, frames, masks)

@@ -10,17 +10,22 @@ rolling without slipping on every sphere and share the CNN.
 
 from __future__ import annotations
 
+import copy
+import os
 import time
-from dataclasses import dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 import torch
 
 from pipeline.camera import Camera
+from pipeline.cnn import fuse_batch_norm
 from pipeline.cnn_inputs import proposal_input
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
-from pipeline.proposals import window_proposals
+from pipeline.proposals import Replay, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
 
@@ -36,24 +41,33 @@ class Prediction:
     timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics
 
 
-def window_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=None):
-    """Forward (i -> i+1) and backward (i+1 -> i) flows between consecutive buffer frames."""
+@lru_cache(maxsize=1)
+def _threads() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
+
+
+def window_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=None, forward=(), backward=()):
+    """Flows between consecutive buffer frames: {i: flow i -> i+1} for i in forward, {i: flow i+1 -> i} for i in backward."""
     g = gray(np.stack(frames))
-    if method == "farneback":
-        fwd = [farneback(g[i], g[i + 1], flow_params["farneback"]) for i in range(len(g) - 1)]
-        bwd = [farneback(g[i + 1], g[i], flow_params["farneback"]) for i in range(len(g) - 1)]
-        return fwd, bwd
-    scale = float(flow_params["spynet"]["scale"])
-    both = spynet_flows(model, np.concatenate([g[:-1], g[1:]]), np.concatenate([g[1:], g[:-1]]), scale)
-    return list(both[: len(g) - 1]), list(both[len(g) - 1:])
+    pairs = [(g[i], g[i + 1]) for i in forward] + [(g[i + 1], g[i]) for i in backward]
+    if not pairs:
+        flows = []
+    elif method == "farneback":  # one pair per core: OpenCV's Farnebäck is single-threaded and frees the GIL
+        flows = list(_threads().map(lambda ab: farneback(*ab, flow_params["farneback"]), pairs))
+    else:
+        flows = list(spynet_flows(model, np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]),
+                                  float(flow_params["spynet"]["scale"])))
+    return dict(zip(forward, flows[:len(forward)])), dict(zip(backward, flows[len(forward):]))
 
 
 class Deanimator:
     def __init__(self, cnn, meta: dict, params: dict, camera: Camera, fps: int, flow: str, estimator: str,
                  spynet=None):
-        self.cnn, self.meta, self.params = cnn.eval(), meta, params
+        self.cnn, self.meta, self.params = fuse_batch_norm(copy.deepcopy(cnn)), meta, params
         self.camera, self.fps, self.flow, self.estimator, self.spynet = camera, fps, flow, estimator, spynet
         self.world = params["world"]
+        self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
+                       if estimator == "ours" else None)  # the physics our velocity knows
 
     def balls(self, labels: np.ndarray, radii_m: np.ndarray, colours: np.ndarray) -> list[Ball]:
         table = self.meta["labels"]
@@ -63,6 +77,11 @@ class Deanimator:
                      lateral_friction=float(w["lateral_friction"]), spinning_friction=float(w["spinning_friction"]),
                      restitution=float(w["restitution"]))
                 for lab, r, col in zip(labels, radii_m, colours)]
+
+    def relabel(self, ball: Ball, label: int) -> Ball:
+        """The same sphere with the intrinsics of another label (mass, rolling friction)."""
+        row = self.meta["labels"][int(label)]
+        return replace(ball, label=int(label), mass=float(row["mass"]), rolling_friction=float(row["rolling_friction"]))
 
     def classify(self, frames, forward, circles) -> np.ndarray:
         if circles.shape[1] == 0:
@@ -78,7 +97,8 @@ class Deanimator:
         if not balls:
             blank = np.full((self.camera.height, self.camera.width, 3), 255, np.uint8)
             return np.zeros((steps + 1, 0, 13)), {k: blank for k in render_steps}
-        with World(self.world, self.camera, balls, self.fps, int(self.params["camera"]["sphere_segments"])) as sim:
+        segments = int(self.params["camera"]["sphere_segments"]) if render_steps else 0  # no meshes unless drawn
+        with World(self.world, self.camera, balls, self.fps, segments) as sim:
             sim.reset(positions, velocities, spins, orientations)
             for k in range(steps + 1):
                 if k:
@@ -99,17 +119,22 @@ class Deanimator:
         q = len(frames)
         timings = {}
         start = time.perf_counter()
-        forward, backward = window_flows(frames, self.flow, self.params["flow"], self.spynet)
+        # Only the flows this estimator reads: the CNN's forward flows (none for the buffer-only input), and
+        # the backward flows of the thesis's backtracking (ours follows its detections).
+        pairs = list(range(q - 1))
+        forward, backward = window_flows(frames, self.flow, self.params["flow"], self.spynet,
+                                         forward=pairs if self.meta["kind"] != "buffer" else [],
+                                         backward=pairs if self.estimator == "thesis" else [])
         timings["flow"] = time.perf_counter() - start
 
         start = time.perf_counter()
         circles, colours, v_ours, v_flow = window_proposals(
-            dict(enumerate(frames)), dict(enumerate(backward)), -1, q, "ours" if self.estimator == "ours" else "thesis")
+            dict(enumerate(frames)), backward, -1, q, self.estimator, self.replay)
         velocity_px = v_ours if self.estimator == "ours" else v_flow
         timings["detection"] = time.perf_counter() - start
 
         start = time.perf_counter()
-        labels = self.classify(frames, forward, circles)
+        labels = self.classify(frames, [forward[i] for i in sorted(forward)], circles)
         timings["cnn"] = time.perf_counter() - start
 
         start = time.perf_counter()

@@ -2,10 +2,11 @@
 
 Errors follow the thesis: mean L1 of (x, y) in pixels (eq. 4.16) and of velocity in
 pixels per frame (eq. 4.19) over matched spheres, at each future step 1..future;
-reconstruction MSE of the recovered state rendered at t+q (eq. 4.20). Reference
-rollouts isolate the error sources: from the exact true state (the physics
-round trip), from the true linear state with the rolling spin, and from the
-true state with the CNN's labels.
+reconstruction MSE of the recovered state rendered at t+q (eq. 4.20). Every
+estimator (ours, the thesis's) is scored on the same windows in one pass. Reference
+rollouts isolate the error sources: from the exact true state (the physics round
+trip), from the true linear state with the rolling spin, and from the true state
+with the CNN's labels.
 """
 
 from __future__ import annotations
@@ -15,10 +16,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.dataset import load_simulation, sim_dirs
+from pipeline.dataset import load_info, load_simulation, sim_dirs
 from pipeline.deanimate import Deanimator
-from pipeline.metrics import DetectionTally, match, mean_sd, recon_mse
-from pipeline.physics import Ball, rolling_spin
+from pipeline.errors import DataError
+from pipeline.metrics import DetectionTally, mean_sd, recon_mse
+from pipeline.physics import rolling_spin
 from pipeline.windows import window_starts
 
 REPORT_STEPS = (1, 5, 10, 20)
@@ -48,74 +50,93 @@ class StepErrors:
             "velocity_error": {str(w): mean_sd(self.vel[w]) if ok else None for w in steps},
         }
 
+    def rows(self) -> list[dict]:
+        """Per-step means and SDs 1..future: the plot files."""
+        curves = self.summary()
+        out = []
+        for w in range(1, len(self.pos)):
+            pos, vel = curves["position_error"][str(w)], curves["velocity_error"][str(w)]
+            out.append({"step": w, "position_error": pos and pos["mean"], "position_sd": pos and pos["sd"],
+                        "velocity_error": vel and vel["mean"], "velocity_sd": vel and vel["sd"]})
+        return out
 
-def evaluate(params: dict, setting: str, deanimator: Deanimator, sims_root: Path, progress: bool = True) -> tuple[dict, list]:
-    """(metrics dict, per-step rows for the plots) over the test windows of one setting."""
+
+class Score:
+    """One estimator's tallies over the test windows."""
+
+    def __init__(self, future: int):
+        self.tally, self.errors = DetectionTally(), StepErrors(future)
+        self.refs = {name: StepErrors(future) for name in REFERENCES}
+        self.label_hits, self.recon, self.timings = [], [], []
+
+    def metrics(self, mm_per_px: float) -> dict:
+        total = [sum(t.values()) for t in self.timings]
+        return {
+            "detection": self.tally.scores(),
+            "label_accuracy": float(np.mean(self.label_hits)) if self.label_hits else 0.0,
+            "recon_mse": float(np.mean(self.recon)),
+            **self.errors.summary(REPORT_STEPS),
+            "inference_s": {**mean_sd(total),
+                            "breakdown": {k: float(np.mean([t[k] for t in self.timings])) for k in self.timings[0]}},
+            "windows": len(self.timings),
+            "matched_spheres": len(self.label_hits),
+            "mm_per_px": mm_per_px,
+            "reference": {name: ref.summary(REPORT_STEPS) for name, ref in self.refs.items()},
+        }
+
+
+def evaluate(params: dict, setting: str, deanimators: dict[str, Deanimator], sims_root: Path,
+             progress: bool = True) -> dict[str, tuple[dict, list]]:
+    """{estimator: (metrics dict, per-step rows for the plots)} over the test windows of one setting."""
     q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
-    tally = DetectionTally()
-    ours, refs = StepErrors(future), {name: StepErrors(future) for name in REFERENCES}
-    label_hits, recon, timings = [], [], []
+    scores = {name: Score(future) for name in deanimators}
+    first = next(iter(deanimators.values()))
     dirs = sim_dirs(sims_root)
+    cam = None
     for sim_dir in tqdm(dirs, desc=f"evaluate {setting}", unit="sim", disable=not progress):
-        sim = load_simulation(sim_dir)
+        info = load_info(sim_dir)
+        starts = window_starts(params["seed"], setting, "test", int(info["index"]),
+                               int(params["flow"]["windows"]["test"]), int(info["num_frames"]), q, future)
+        ids = sorted({int(t) + 1 + i for t in starts for i in range(q)})  # the buffers (t+q: the reconstruction)
+        sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
+        frames = dict(zip(ids, sim.frames))
         cam, fps = sim.camera, sim.fps
         pos_px, vel_px = sim.positions_px(), sim.velocities_px()
         radii = np.array([b.radius for b in sim.balls])
         radii_px = cam.sphere_radius_px(radii[:, None], sim.states[:, :, 2])
-        starts = window_starts(params["seed"], setting, "test", int(sim.info["index"]),
-                               int(params["flow"]["windows"]["test"]), sim.num_frames, q, future)
         for t in map(int, starts):
             last = t + q
-            buffer = [sim.frames[t + 1 + i] for i in range(q)]
-            if not timings:  # warm-up: first calls allocate (oneDNN, OpenCV); time the steady state
-                deanimator.predict(buffer, future)
-            pred = deanimator.predict(buffer, future)
-            timings.append(pred.timings)
-            gt_circles = np.column_stack([pos_px[:, last], radii_px[:, last]])
-            pairs = tally.add(gt_circles, pred.circles[-1])
+            buffer = [frames[t + 1 + i] for i in range(q)]
             future_px = slice(last, last + future + 1)
-            if pairs:
-                g = np.array([p[0] for p in pairs])
-                k = np.array([p[1] for p in pairs])
-                ours.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px])
-                label_hits += (pred.labels[k] == np.array([sim.balls[i].label for i in g])).tolist()
-            recon.append(recon_mse(sim.frames[last], deanimator.render(pred, [0])[0]))
-
             true = sim.states[:, last]
-            spin = rolling_spin(true[:, 7:10] * [1, 1, 0], radii)
+            exact = (true[:, 0:3], true[:, 7:10], true[:, 10:13], true[:, 3:7])
             flat = np.column_stack([true[:, 0:2], radii])
-            cnn_labels = {int(g): int(pred.labels[k]) for g, k, _ in pairs}
-            table = deanimator.meta["labels"]
-            relabelled = [Ball(**{**b.__dict__, "label": cnn_labels.get(i, b.label),
-                                  "mass": float(table[cnn_labels.get(i, b.label)]["mass"]),
-                                  "rolling_friction": float(table[cnn_labels.get(i, b.label)]["rolling_friction"])})
-                          for i, b in enumerate(sim.balls)]
-            for name, balls, start in (
-                    ("gt_state", sim.balls, (true[:, 0:3], true[:, 7:10], true[:, 10:13], true[:, 3:7])),
-                    ("gt_linear_rolling_spin", sim.balls, (flat, true[:, 7:10] * [1, 1, 0], spin, None)),
-                    ("gt_state_cnn_labels", relabelled, (true[:, 0:3], true[:, 7:10], true[:, 10:13], true[:, 3:7]))):
-                states, _ = deanimator.rollout(balls, *start[:3], future, orientations=start[3])
-                refs[name].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px])
-    if not timings:
-        from pipeline.errors import DataError
+            linear = (flat, true[:, 7:10] * [1, 1, 0], rolling_spin(true[:, 7:10] * [1, 1, 0], radii), None)
+            shared = {}  # the estimator-independent reference rollouts, computed once per window
+            for name, deanimator in deanimators.items():
+                score = scores[name]
+                if not score.timings:  # warm-up: first calls allocate (oneDNN, OpenCV); time the steady state
+                    deanimator.predict(buffer, future)
+                pred = deanimator.predict(buffer, future)
+                score.timings.append(pred.timings)
+                pairs = score.tally.add(np.column_stack([pos_px[:, last], radii_px[:, last]]), pred.circles[-1])
+                if pairs:
+                    g = np.array([p[0] for p in pairs])
+                    k = np.array([p[1] for p in pairs])
+                    score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px])
+                    score.label_hits += (pred.labels[k] == np.array([sim.balls[i].label for i in g])).tolist()
+                score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
+
+                cnn_labels = {int(g): int(pred.labels[k]) for g, k, _ in pairs}
+                relabelled = [deanimator.relabel(b, cnn_labels[i]) if i in cnn_labels else b
+                              for i, b in enumerate(sim.balls)]
+                for ref, balls, start in (("gt_state", sim.balls, exact),
+                                          ("gt_linear_rolling_spin", sim.balls, linear),
+                                          ("gt_state_cnn_labels", relabelled, exact)):
+                    if ref not in shared or ref == "gt_state_cnn_labels":
+                        shared[ref], _ = first.rollout(balls, *start[:3], future, orientations=start[3])
+                    score.refs[ref].add(cam, fps, shared[ref], pos_px[:, future_px], vel_px[:, future_px])
+    if cam is None or not scores[next(iter(scores))].timings:
         raise DataError(f"{sims_root}: no test windows to evaluate")
-    total = [sum(t.values()) for t in timings]
-    summary = ours.summary(REPORT_STEPS)
-    metrics = {
-        "detection": tally.scores(),
-        "label_accuracy": float(np.mean(label_hits)) if label_hits else 0.0,
-        "recon_mse": float(np.mean(recon)),
-        **summary,
-        "inference_s": {**mean_sd(total), "breakdown": {k: float(np.mean([t[k] for t in timings])) for k in timings[0]}},
-        "windows": len(timings),
-        "matched_spheres": len(label_hits),
-        "mm_per_px": 1000.0 / cam.pixels_per_metre,
-        "reference": {name: ref.summary(REPORT_STEPS) for name, ref in refs.items()},
-    }
-    curves = ours.summary()
-    rows = []
-    for w in range(1, future + 1):
-        pos, vel = curves["position_error"][str(w)], curves["velocity_error"][str(w)]
-        rows.append({"step": w, "position_error": pos and pos["mean"], "position_sd": pos and pos["sd"],
-                     "velocity_error": vel and vel["mean"], "velocity_sd": vel and vel["sd"]})
-    return metrics, rows
+    mm_per_px = 1000.0 / cam.pixels_per_metre
+    return {name: (score.metrics(mm_per_px), score.errors.rows()) for name, score in scores.items()}

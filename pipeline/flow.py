@@ -3,13 +3,18 @@
 Flow convention (OpenCV's): flow[y, x] = (u, v) such that image1[y, x] ~ image2[y + v, x + u].
 For each pair of consecutive frames (a, a+1) a window needs, the stage stores the
 forward flow a -> a+1 (the CNN's input) and the backward flow a+1 -> a (backtracking
-and velocity, thesis eq. 3.11-3.15), on grayscale frames, as float16:
+and velocity, thesis eq. 3.11-3.15) in the splits `flow.backward_splits` names, on
+grayscale frames, as float16:
 
     data/flow/<setting>/<method>/<split>/sim-NNNNN.npz
         starts    (W,)          window starts t (buffer frames t+1 .. t+q)
         pairs     (P,)          first frame a of each stored pair
         forward   (P, H, W, 2)  flow a -> a+1
-        backward  (P, H, W, 2)  flow a+1 -> a
+        backward  (P, H, W, 2)  flow a+1 -> a; (0, H, W, 2) in a split without backward flows
+
+Only the thesis's estimator reads backward flows (ours follows its detections) and it
+is scored on the test split, so by default the train and val splits store none: half
+the flow stage's work.
 """
 
 from __future__ import annotations
@@ -101,7 +106,8 @@ def load_flow(path: Path | str) -> dict:
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as exc:
         raise DataError(f"{path}: corrupt npz ({exc})") from None
     P = len(out["pairs"])
-    if out["forward"].shape[0] != P or out["backward"].shape != out["forward"].shape or out["forward"].shape[-1:] != (2,):
+    fwd, bwd = out["forward"], out["backward"]
+    if fwd.shape[0] != P or fwd.shape[-1:] != (2,) or (bwd.shape != fwd.shape and bwd.shape != (0, *fwd.shape[1:])):
         raise DataError(f"{path}: flow arrays do not match {P} pairs")
     return out
 
@@ -125,8 +131,14 @@ class FlowFile:
         """Flow a -> a+1 as float32 (H, W, 2)."""
         return self._forward[self._row(a)].astype(np.float32)
 
+    @property
+    def has_backward(self) -> bool:
+        return len(self._backward) > 0
+
     def backward(self, a: int) -> np.ndarray:
         """Flow a+1 -> a as float32 (H, W, 2)."""
+        if not self.has_backward:
+            raise DataError(f"{self.path}: holds no backward flows (flow.backward_splits)")
         return self._backward[self._row(a)].astype(np.float32)
 
 
@@ -136,7 +148,8 @@ def sim_flows(sim_dir: Path, setting: str, split: str, params: dict, method: str
     """The flows one simulation's windows need, and (for scoring) the ground truth.
 
     Returns (starts, pairs, forward, backward, epe) where epe holds the summed
-    end-point errors and pixel counts inside masks and over the frame.
+    end-point errors and pixel counts inside masks and over the frame (test split only;
+    zeros elsewhere). backward is empty in a split outside flow.backward_splits.
     """
     from pipeline.dataset import load_info, load_simulation
 
@@ -146,24 +159,28 @@ def sim_flows(sim_dir: Path, setting: str, split: str, params: dict, method: str
                            int(info["num_frames"]), int(buf["q"]), int(buf["future"]))
     pairs = buffer_pairs(starts, int(buf["q"]))
     ids = sorted(set(pairs.tolist()) | set((pairs + 1).tolist()))
-    sim = load_simulation(sim_dir, frame_ids=ids)
+    scored = split == "test"
+    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=scored)
     at = {j: k for k, j in enumerate(ids)}
     g = gray(sim.frames)
     a, b = g[[at[int(x)] for x in pairs]], g[[at[int(x) + 1] for x in pairs]]
+    with_backward = split in fp["backward_splits"]
     if method == "farneback":
         forward = np.stack([farneback(x, y, fp["farneback"]) for x, y in zip(a, b)])
-        backward = np.stack([farneback(y, x, fp["farneback"]) for x, y in zip(a, b)])
+        backward = np.stack([farneback(y, x, fp["farneback"]) for x, y in zip(a, b)]) if with_backward else None
     elif method == "spynet":
         scale = float(fp["spynet"]["scale"])
         forward = spynet_flows(model, a, b, scale)
-        backward = spynet_flows(model, b, a, scale)
+        backward = spynet_flows(model, b, a, scale) if with_backward else None
     else:
         raise DataError(f"flow: unknown method {method!r}")
+    if backward is None:
+        backward = np.zeros((0, *forward.shape[1:]), forward.dtype)
     centres = sim.positions_px()  # (n, T, 2)
     epe = np.zeros(4)  # mask sum, mask count, frame sum, frame count
-    for k, x in enumerate(pairs):
+    for k, x in enumerate(pairs if scored else []):
         x = int(x)
-        for flow, src, dst in ((forward[k], x, x + 1), (backward[k], x + 1, x)):
+        for flow, src, dst in ((forward[k], x, x + 1), *(((backward[k], x + 1, x),) if len(backward) else ())):
             mask = sim.masks[at[src]]
             gt = ground_truth_flow(mask, centres[:, src], centres[:, dst])
             err = np.linalg.norm(flow.astype(np.float32) - gt, axis=-1)
@@ -228,7 +245,7 @@ def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: 
             path = tmp / split / f"{name}.npz"
             save_flow(path, starts, pairs, forward, backward)
             sizes.append(path.stat().st_size)
-            pairs_done += 2 * len(pairs)
+            pairs_done += len(pairs) + len(backward)
             seconds += dt
             if split == "test":
                 totals += epe
@@ -252,7 +269,7 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
     """
     from tqdm import tqdm
 
-    from pipeline.dataset import load_simulation, sim_dirs
+    from pipeline.dataset import load_info, load_simulation, sim_dirs
 
     sp = params["flow"]["spynet"]
     tr = sp["train"]
@@ -262,15 +279,17 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
     dirs = [d for s in params["grid"]["settings"] for d in sim_dirs(Path(sims_root) / s / "train")]
     dirs = dirs[: int(tr["max_sims"])] if tr.get("max_sims") else dirs
     for sim_dir in tqdm(dirs, desc="spynet pairs", unit="sim", disable=not progress):
-        sim = load_simulation(sim_dir)
-        T = sim.num_frames
+        T = int(load_info(sim_dir)["num_frames"])
         firsts = rng.choice(T - 1, size=min(int(tr["pairs_per_sim"]), T - 1), replace=False)
+        ids = sorted(set(firsts.tolist()) | set((firsts + 1).tolist()))
+        at = {j: k for k, j in enumerate(ids)}
+        sim = load_simulation(sim_dir, frame_ids=ids)
         centres = sim.positions_px()
         g = gray(sim.frames)
         for a in firsts:
             for src, dst in ((a, a + 1), (a + 1, a)):
-                gt = ground_truth_flow(sim.masks[src], centres[:, src], centres[:, dst])
-                x, y, f, m = g[src], g[dst], gt, (sim.masks[src] > 0).astype(np.float32)
+                gt = ground_truth_flow(sim.masks[at[src]], centres[:, src], centres[:, dst])
+                x, y, f, m = g[at[src]], g[at[dst]], gt, (sim.masks[at[src]] > 0).astype(np.float32)
                 if scale != 1.0:
                     h, w = x.shape
                     size = (int(round(w * scale)), int(round(h * scale)))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -92,24 +93,38 @@ def rolling_spin(velocity: np.ndarray, radius: np.ndarray | float) -> np.ndarray
     )
 
 
+@lru_cache(maxsize=8)
+def _unit_sphere(segments: int) -> tuple[np.ndarray, list]:
+    """A unit UV sphere: vertices (V, 3) and triangle indices, built once per segment count."""
+    rings = max(segments // 2, 2)
+    theta = np.pi * np.arange(rings + 1) / rings
+    phi = 2.0 * np.pi * np.arange(segments) / segments
+    t, f = np.meshgrid(theta, phi, indexing="ij")
+    vertices = np.stack([np.sin(t) * np.cos(f), np.sin(t) * np.sin(f), np.cos(t)], axis=-1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(rings), np.arange(segments), indexing="ij")
+    a, b = i * segments + j, i * segments + (j + 1) % segments
+    c, d = a + segments, b + segments
+    indices = np.stack([a, c, b, b, c, d], axis=-1).reshape(-1).tolist()
+    return vertices, indices
+
+
 def _sphere_mesh(radius: float, segments: int) -> tuple[list, list]:
     """A UV sphere: PyBullet's built-in sphere is so coarse that its silhouette is ~4% small."""
-    rings = max(segments // 2, 2)
-    vertices = []
-    for i in range(rings + 1):
-        theta = math.pi * i / rings
-        for j in range(segments):
-            phi = 2.0 * math.pi * j / segments
-            vertices.append(
-                [radius * math.sin(theta) * math.cos(phi), radius * math.sin(theta) * math.sin(phi), radius * math.cos(theta)]
-            )
-    indices = []
-    for i in range(rings):
-        for j in range(segments):
-            a, b = i * segments + j, i * segments + (j + 1) % segments
-            c, d = a + segments, b + segments
-            indices += [a, c, b, b, c, d]
-    return vertices, indices
+    vertices, indices = _unit_sphere(segments)
+    return (radius * vertices).tolist(), indices
+
+
+_IDLE_CLIENTS: list[int] = []  # DIRECT clients of closed worlds, emptied by resetSimulation, for reuse
+
+
+def _client() -> int:
+    """A fresh DIRECT physics client: connecting costs ~14 ms, resetting a closed world's ~1 ms."""
+    while _IDLE_CLIENTS:
+        c = _IDLE_CLIENTS.pop()
+        if p.isConnected(c):
+            p.resetSimulation(physicsClientId=c)
+            return c
+    return p.connect(p.DIRECT)
 
 
 class World:
@@ -120,7 +135,8 @@ class World:
         self.balls = list(balls)
         self.fps = int(fps)
         self.substeps = int(world["physics_hz"]) // self.fps
-        self.client = p.connect(p.DIRECT)
+        self.rendered = bool(sphere_segments)
+        self.client = _client()
         c = self.client
         p.setGravity(0, 0, -float(world["gravity"]), physicsClientId=c)
         p.setTimeStep(1.0 / float(world["physics_hz"]), physicsClientId=c)
@@ -139,7 +155,8 @@ class World:
             parts.append((ext, [sx * (half + thick), sy * (half + thick), wall_h / 2], 1.0))
         for ext, pos, restitution in parts:
             shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=ext, physicsClientId=c)
-            hidden = p.createVisualShape(p.GEOM_BOX, halfExtents=ext, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+            hidden = (p.createVisualShape(p.GEOM_BOX, halfExtents=ext, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+                      if self.rendered else -1)
             body = p.createMultiBody(0, shape, hidden, pos, physicsClientId=c)
             p.changeDynamics(
                 body, -1, lateralFriction=1.0, rollingFriction=0.0, spinningFriction=0.0,
@@ -149,10 +166,12 @@ class World:
         self.ids = []
         for ball in self.balls:
             col = p.createCollisionShape(p.GEOM_SPHERE, radius=ball.radius, physicsClientId=c)
-            verts, idx = _sphere_mesh(ball.radius, sphere_segments)
-            vis = p.createVisualShape(
-                p.GEOM_MESH, vertices=verts, indices=idx, rgbaColor=[*ball.color, 1.0], physicsClientId=c
-            )
+            vis = -1  # sphere_segments 0: a world that is only simulated, never rendered (no meshes to build)
+            if sphere_segments:
+                verts, idx = _sphere_mesh(ball.radius, sphere_segments)
+                vis = p.createVisualShape(
+                    p.GEOM_MESH, vertices=verts, indices=idx, rgbaColor=[*ball.color, 1.0], physicsClientId=c
+                )
             body = p.createMultiBody(ball.mass, col, vis, [0, 0, ball.radius], physicsClientId=c)
             p.changeDynamics(
                 body, -1,
@@ -195,6 +214,8 @@ class World:
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         """RGB (H, W, 3) uint8 and instance mask (H, W) uint8: 0 background, i + 1 for ball i."""
+        if not self.rendered:
+            raise ValueError("World(sphere_segments=0) simulates only; it has no sphere meshes to render")
         cam = self.camera
         _, _, rgba, _, seg = p.getCameraImage(
             cam.width, cam.height, cam.view_matrix, cam.projection_matrix,
@@ -207,7 +228,7 @@ class World:
 
     def close(self) -> None:
         if self.client is not None:
-            p.disconnect(self.client)
+            _IDLE_CLIENTS.append(self.client)
             self.client = None
 
     def __enter__(self) -> "World":

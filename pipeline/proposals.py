@@ -4,17 +4,21 @@ Two detectors run on every window (the `detector` column):
 - `thesis`: the thesis's pipeline: SimpleBlobDetector at t+q, backtracking by the
   backward flow read at the rounded centre pixel (eq. 3.11-3.12).
 - `ours`: our detector at t+q and in every buffer frame; each sphere is followed back
-  from t+q to the detection of its size nearest to where the flow (bilinearly
-  sampled; from t+q-2 on, constant velocity) puts it: sub-pixel centres in every
-  buffer frame, with the flow as the fallback where a sphere is not detected.
+  from t+q through its detections, without flow: to t+q-1 by the chain of same-size
+  detections at t+q-1 and t+q-2 that moves most uniformly, then to the detection
+  nearest to where constant velocity puts it. Sub-pixel centres in every buffer
+  frame; a sphere not detected in a frame keeps the prediction.
 
 Two velocity estimators at t+q are stored for both:
-- `vx_flow, vy_flow`: the thesis's eq. 3.14-3.15, minus the backward flow at the centre pixel.
-- `vx, vy`: ours, from the buffer centres c(t+1) .. c(t+q): the central difference
-  (c(t+q) - c(t+q-2)) / 2 while the motion is smooth (rolling: its error is the
-  noise of the centres halved), the quadratic-fit slope at t+q when the spheres
-  decelerate visibly (sliding after the start), and the last displacement when the
-  second difference is too large for friction (a collision inside the buffer).
+- `vx_flow, vy_flow`: the thesis's eq. 3.14-3.15, minus the backward flow at the centre pixel
+  (nan in a split without backward flows, where only `ours` rows exist: flow.backward_splits).
+- `vx, vy`: ours, from the buffer centres c(t+1) .. c(t+q): while a sphere rolls,
+  the central difference (c(t+q) - c(t+q-2)) / 2 (the velocity at t+q-1, its error
+  the centres' noise halved) advanced one frame by the rolling deceleration of the
+  world's rolling friction that best explains the second difference; the
+  quadratic-fit slope at t+q while it slides (after the start); and the last
+  displacement, or a one-frame physics replay, when the second difference is too
+  large for friction (a collision inside the buffer).
 
 Rows: one per proposal per buffer frame (schema in PROPOSAL_COLUMNS / README).
 """
@@ -97,6 +101,14 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     quadratic = central + second
     collision = COLLISION if replay is None else replay.collision
     v = np.where(size <= SMOOTH, central, np.where(size <= collision, quadratic, last))
+    if replay is not None:  # rolling: the world's rolling decelerations, one of which acts
+        decel = replay.rolling_decelerations()  # (N, K) px / frame^2
+        rolling = size[:, 0] <= (decel.max(axis=1) + replay.sliding) / 2
+        speed = np.linalg.norm(central, axis=1)
+        along = central / np.maximum(speed, 1e-12)[:, None]
+        seen = -(second * along).sum(axis=1)  # deceleration along the motion
+        a = decel[np.arange(len(decel)), np.abs(decel - seen[:, None]).argmin(axis=1)]
+        v[rolling] = (np.maximum(speed - a, 0.0)[:, None] * along)[rolling]
     collided = size[:, 0] > collision
     if replay is not None and collided.any():
         v_sim, c_sim = replay(centres)
@@ -106,17 +118,30 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
 
 
 class Replay:
-    """One frame of PyBullet from t+q-1, with every sphere at its centre there.
+    """What our velocity knows of the world's physics (set `radii_px` per window).
 
-    The state at t+q-1 is the last one before a collision inside the last frame: its
+    The rolling decelerations of the world's rolling frictions, and one frame of
+    PyBullet from t+q-1 with every sphere at its centre there (`__call__`). The state at t+q-1 is the last one before a collision inside the last frame: its
     velocity is the displacement from t+q-2, the spin that of rolling, the mass the
     one the world's sets tie to the nearest radius, the rolling friction the mean.
     """
 
-    def __init__(self, camera, world: dict, fps: int):
+    def __init__(self, camera, world: dict, fps: int, rolling_frictions=None):
+        """rolling_frictions: those a setting's spheres can have (default: all of the world's)."""
         self.camera, self.world, self.fps = camera, world, fps
-        # Above the deceleration sliding friction can give (mu_l g), a change of velocity is a collision.
-        self.collision = float(world["lateral_friction"]) * float(world["gravity"]) * camera.pixels_per_metre / fps**2
+        self.rolling_frictions = np.asarray(world["rolling_frictions"] if rolling_frictions is None
+                                            else sorted(set(rolling_frictions)), dtype=float)
+        px = camera.pixels_per_metre / fps**2  # m/s^2 -> px/frame^2
+        # Sliding friction decelerates by mu_l g; above it, a change of velocity is a collision.
+        self.sliding = float(world["lateral_friction"]) * float(world["gravity"]) * px
+        self.collision = self.sliding
+        self.radii_px = np.zeros(0)
+
+    def rolling_decelerations(self) -> np.ndarray:
+        """(N, K): a solid sphere rolling against rolling friction c decelerates by (5/7) c g / r."""
+        radii = self.camera.sphere_radius_m(self.radii_px)
+        px = self.camera.pixels_per_metre / self.fps**2
+        return 5.0 / 7.0 * self.rolling_frictions[None, :] * float(self.world["gravity"]) / radii[:, None] * px
 
     def __call__(self, centres: np.ndarray):
         from pipeline.physics import Ball, World, rolling_spin
@@ -131,7 +156,7 @@ class Replay:
                       rolling_friction=float(np.mean(w["rolling_frictions"])),
                       lateral_friction=float(w["lateral_friction"]), spinning_friction=float(w["spinning_friction"]),
                       restitution=float(w["restitution"])) for r in radii]
-        with World(w, cam, balls, self.fps, sphere_segments=8) as sim:
+        with World(w, cam, balls, self.fps, sphere_segments=0) as sim:
             sim.reset(pos, vel, rolling_spin(vel, radii))
             sim.step_frame()
             state = sim.state()
@@ -160,31 +185,70 @@ def associate(points: np.ndarray, radii: np.ndarray, detections: np.ndarray, gat
     return out
 
 
+def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float) -> np.ndarray | None:
+    """Each sphere at t+q -> its detection at t+q-1, chosen with the one at t+q-2 (greedy, one-to-one).
+
+    found (N, 3) at t+q; earlier: the detections at t+q-1 and t+q-2. A chain of same-size
+    detections within `gate` of each other costs its second difference |c - 2 d1 + d2|:
+    motion is nearly uniform over two frames, so the right chain costs the least even when
+    spheres of one size pass close by. Returns (N, 2) centres at t+q-1, nan where no chain.
+    """
+    d1, d2 = earlier
+    out = np.full((len(found), 2), np.nan)
+    if len(found) == 0 or len(d1) == 0 or len(d2) == 0:
+        return out
+    size = lambda a, b: np.abs(a[:, None, 2] - b[None, :, 2]) <= 0.25 * a[:, None, 2] + 1.0  # noqa: E731
+    near = lambda a, b: np.hypot(*(a[:, None, :2] - b[None, :, :2]).transpose(2, 0, 1)) <= gate  # noqa: E731
+    ok = (size(found, d1) & near(found, d1))[:, :, None] & (size(d1, d2) & near(d1, d2))[None]
+    second = np.linalg.norm(found[:, None, None, :2] - 2 * d1[None, :, None, :2] + d2[None, None, :, :2], axis=-1)
+    cost = np.where(ok, second, np.inf).min(axis=2)  # (N, len(d1))
+    for _ in range(min(cost.shape)):
+        i, j = np.unravel_index(np.argmin(cost), cost.shape)
+        if not np.isfinite(cost[i, j]):
+            break
+        out[i] = d1[j, :2]
+        cost[i, :] = np.inf
+        cost[:, j] = np.inf
+    return out
+
+
 def window_proposals(frames: dict, backward: dict, t: int, q: int, detector: str, replay: Replay | None = None):
     """Proposals of one window: circles (q, N, 3) for frames t+1..t+q, colours (N, 3), velocities.
 
-    frames: frame index -> RGB uint8; backward: a -> flow (a+1 -> a) float32 (H, W, 2);
-    replay: the physics replay our velocity uses for collisions (None: without it).
+    frames: frame index -> RGB uint8; backward: a -> flow (a+1 -> a) float32 (H, W, 2), the
+    pairs the thesis's backtracking reads (ours reads none: it follows its detections;
+    v_flow is nan without the last pair); replay: the physics our velocity uses (None: without it).
     """
     last = t + q
     found = detect(frames[last]) if detector == "ours" else detect_thesis(frames[last])
     n = len(found)
     centres = np.zeros((q, n, 2))
     centres[-1] = found[:, :2]
-    sampler = sample_bilinear if detector == "ours" else sample_pixel
     gate = 0.15 * max(frames[last].shape[:2])  # ~ the fastest start speed's displacement per frame
-    for k in range(q - 2, -1, -1):  # frame t+1+k from t+2+k with the flow t+2+k -> t+1+k
-        a = t + 1 + k
-        moved = centres[k + 1] + (sampler(backward[a], centres[k + 1]) if n else 0.0)
-        if detector == "ours":
-            if k + 2 < q:  # two later centres known: constant velocity predicts better than flow at speed
-                moved = 2 * centres[k + 1] - centres[k + 2]
-            moved = associate(moved, found[:, 2], detect(frames[a]), gate)
-        centres[k] = moved
+    if detector == "ours":
+        detections = {a: detect(frames[a]) for a in range(t + 1, last)}
+        for k in range(q - 2, -1, -1):  # frame t+1+k
+            a = t + 1 + k
+            if k == q - 2:  # one later centre known: the detection chain that moves most uniformly
+                chained = chain_last_frames(found, [detections[a], detections[a - 1]], gate) if q >= 3 else \
+                    np.full((n, 2), np.nan)
+                still = associate(centres[k + 1], found[:, 2], detections[a], gate)  # fallback: nearest
+                centres[k] = np.where(np.isnan(chained), still, chained)
+            else:  # two later centres known: constant velocity predicts, the nearest detection corrects
+                centres[k] = associate(2 * centres[k + 1] - centres[k + 2], found[:, 2], detections[a], gate)
+    else:
+        for k in range(q - 2, -1, -1):  # frame t+1+k from t+2+k with the flow t+2+k -> t+1+k (eq. 3.11-3.12)
+            a = t + 1 + k
+            centres[k] = centres[k + 1] + (sample_pixel(backward[a], centres[k + 1]) if n else 0.0)
     radii = np.broadcast_to(found[:, 2], (q, n))
     circles = np.concatenate([centres, radii[..., None]], axis=-1)
     colours = mean_colour(frames[last], found)
-    v_flow = -sampler(backward[last - 1], found[:, :2]) if n else np.zeros((0, 2))
+    if not n:
+        v_flow = np.zeros((0, 2))
+    elif last - 1 in backward:
+        v_flow = -(sample_bilinear if detector == "ours" else sample_pixel)(backward[last - 1], found[:, :2])
+    else:
+        v_flow = np.full((n, 2), np.nan)
     if replay is not None:
         replay.radii_px = found[:, 2]
     v_ours = our_velocity(centres, replay) if n else np.zeros((0, 2))
@@ -218,24 +282,27 @@ DETECTORS = ("thesis", "ours")
 
 
 def sim_proposals(sim_dir, flow_path, q: int, world: dict):
-    """All windows of one simulation, both detectors: (columns dict, per-window scoring records)."""
+    """All windows of one simulation, both detectors (ours only without backward flows): (columns, records)."""
     from pipeline.dataset import load_info, load_simulation
     from pipeline.flow import FlowFile
+    from pipeline.scene import label_table
 
     flows = FlowFile(flow_path)
     info = load_info(sim_dir)
     ids = sorted({int(t) + i for t in flows.starts for i in range(1, q + 1)})
-    sim = load_simulation(sim_dir, frame_ids=ids)
+    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
     frames = dict(zip(ids, sim.frames))
     centres, vel = sim.positions_px(), sim.velocities_px()  # (n, T, 2)
     radii_px = sim.camera.sphere_radius_px(np.array([b.radius for b in sim.balls])[:, None], sim.states[:, :, 2])  # (n, T)
-    replay = Replay(sim.camera, world, sim.fps)
+    replay = Replay(sim.camera, world, sim.fps, [row["rolling_friction"] for row in label_table(info["setting"], world)])
     columns, records = [], []
+    # The thesis's detector needs the backward flows, which only flow.backward_splits store (the test split).
+    detectors = DETECTORS if flows.has_backward else ("ours",)
     for t in map(int, flows.starts):
-        backward = {a: flows.backward(a) for a in range(t + 1, t + q)}
+        backward = {a: flows.backward(a) for a in range(t + 1, t + q)} if flows.has_backward else {}
         span = slice(t + 1, t + q + 1)
         gt = np.concatenate([centres[:, span], radii_px[:, span, None]], axis=-1).transpose(1, 0, 2)  # (q, n, 3)
-        for detector in DETECTORS:
+        for detector in detectors:
             circles, colours, v_ours, v_flow = window_proposals(frames, backward, t, q, detector, replay)
             cols = proposal_rows(int(info["index"]), t, q, detector, circles, colours, v_ours, v_flow, gt)
             columns.append(cols)

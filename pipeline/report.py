@@ -15,6 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 THESIS = ROOT / "reference" / "thesis_results.json"
 STEPS = ("1", "5", "10", "20")
 INPUT_KINDS = ("buffer_flow", "flow", "buffer")
+ESTIMATORS = ("ours", "thesis")  # = pipeline.deanimate.ESTIMATORS, without importing torch
 
 
 def fmt(x, digits=4) -> str:
@@ -58,7 +59,7 @@ def table(header: list[str], rows: list[list]) -> str:
 def markdown(params: dict, res: Results) -> str:
     thesis = json.loads(THESIS.read_text())
     settings, flows = params["grid"]["settings"], params["grid"]["flows"]
-    estimators = params["grid"]["estimators"]
+    estimators = ESTIMATORS
     f0 = flows[0]
     out = ["# Results", "",
            f"Profile sizes: {params['generate']['sims']} simulations per split, "
@@ -259,7 +260,7 @@ def error_figure(params: dict, res: Results, key: str, ylabel: str, path: Path) 
     fig, axes = plt.subplots(1, len(settings), figsize=(4 * len(settings), 3.4), sharey=True, squeeze=False)
     for ax, s in zip(axes[0], settings):
         for flow in params["grid"]["flows"]:
-            for e in params["grid"]["estimators"]:
+            for e in ESTIMATORS:
                 rows = res.steps(s, flow, estimator=e)
                 if not rows:
                     continue

@@ -1,4 +1,4 @@
-"""DVC stage `evaluate@<setting>-<flow>-<input>-<estimator>`: metrics/<setting>/<flow>/<input>/<estimator>.json."""
+"""DVC stage `evaluate@<setting>-<flow>-<input>`: metrics/<setting>/<flow>/<input>/{ours,thesis}.json and step curves."""
 
 import argparse
 import csv
@@ -11,7 +11,7 @@ from pipeline.camera import Camera
 from pipeline.cnn import load_checkpoint
 from pipeline.config import load_params
 from pipeline.deanimate import ESTIMATORS, Deanimator
-from pipeline.errors import ConfigError, DataError
+from pipeline.errors import DataError
 from pipeline.evaluation import evaluate
 from pipeline.flow import load_spynet
 from pipeline.scene import check_setting
@@ -20,14 +20,12 @@ from stages._cli import run
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    for name in ("setting", "flow", "input", "estimator"):
+    for name in ("setting", "flow", "input"):
         parser.add_argument(f"--{name}", required=True)
     parser.add_argument("--params", default="params.yaml")
     args = parser.parse_args()
     params = load_params(args.params)
     check_setting(args.setting)
-    if args.estimator not in ESTIMATORS:
-        raise ConfigError(f"grid.estimators: unknown estimator {args.estimator!r}; expected one of {', '.join(ESTIMATORS)}")
     torch.set_num_threads(int(params["parallel"]["n_jobs"]))
     name = f"{args.setting}/{args.flow}/{args.input}"
     cnn, meta = load_checkpoint(Path("models") / name / "model.pt", args.setting, args.input)
@@ -40,20 +38,24 @@ def main() -> None:
         raise DataError(f"{sims}: no test simulations")
     info = load_info(first[0])
     spynet = load_spynet("models/spynet/model.pt") if args.flow == "spynet" else None
-    deanimator = Deanimator(cnn, meta, params, Camera.from_json(info["camera"]), int(info["fps"]), args.flow,
-                            args.estimator, spynet)
-    metrics, rows = evaluate(params, args.setting, deanimator, sims)
+    camera = Camera.from_json(info["camera"])
+    deanimators = {est: Deanimator(cnn, meta, params, camera, int(info["fps"]), args.flow, est, spynet)
+                   for est in ESTIMATORS}
+    results = evaluate(params, args.setting, deanimators, sims)
     flow_metrics = Path("metrics/flow") / args.setting / f"{args.flow}.json"
-    if flow_metrics.is_file():
-        metrics["flow_epe"] = json.loads(flow_metrics.read_text())["flow_epe"]
+    if not flow_metrics.is_file():
+        raise DataError(f"{flow_metrics}: missing (run the flow stage)")
+    flow_epe = json.loads(flow_metrics.read_text())["flow_epe"]
     out = Path("metrics") / name
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{args.estimator}.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    with open(out / f"{args.estimator}_steps.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    print(json.dumps({k: metrics[k] for k in ("detection", "label_accuracy", "recon_mse", "inference_s")}))
+    for est, (metrics, rows) in results.items():
+        metrics["flow_epe"] = flow_epe
+        (out / f"{est}.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        with open(out / f"{est}_steps.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        print(est, json.dumps({k: metrics[k] for k in ("detection", "label_accuracy", "recon_mse", "inference_s")}))
 
 
 if __name__ == "__main__":

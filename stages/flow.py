@@ -21,6 +21,10 @@ def main() -> None:
     check_setting(args.setting)
     if args.flow not in FLOW_METHODS:
         raise ConfigError(f"grid.flows: unknown flow method {args.flow!r}; expected one of {', '.join(FLOW_METHODS)}")
+    splits = params["flow"]["backward_splits"]
+    if not isinstance(splits, list) or "test" not in splits or not set(splits) <= {"train", "val", "test"}:
+        raise ConfigError(f"flow.backward_splits: a list of splits that includes test (the thesis's estimator is "
+                          f"scored there), got {splits!r}")
     model = load_spynet("models/spynet/model.pt") if args.flow == "spynet" else None
     metrics = flow_setting(params, args.setting, args.flow, Path("data/sims") / args.setting,
                            Path("data/flow") / args.setting / args.flow, model)

@@ -49,10 +49,14 @@ def test_flow_proposals_models_metrics(repo):
             assert npz["forward"].dtype == np.float16 and npz["forward"].shape[1:] == (128, 128, 2)
             epe = json.loads((repo / "metrics" / "flow" / setting / f"{flow}.json").read_text())["flow_epe"]
             assert set(epe) == {"mask", "frame"}
-            table = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "train.parquet")
+            table = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "test.parquet")
             assert list(table.columns) == list(PROPOSAL_COLUMNS) and set(table["detector"]) == {"ours", "thesis"}
+            # train holds no backward flows (flow.backward_splits), so only our detector's proposals
+            train = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "train.parquet")
+            assert set(train["detector"]) == {"ours"} and train["vx_flow"].isna().all()
+            assert load_flow(repo / "data" / "flow" / setting / flow / "train" / "sim-00000.npz")["backward"].shape[0] == 0
             assert (repo / "models" / setting / flow / "buffer_flow" / "model.pt").is_file()
-            for estimator in SMOKE["grid"]["estimators"]:
+            for estimator in ("ours", "thesis"):
                 m = json.loads((repo / "metrics" / setting / flow / "buffer_flow" / f"{estimator}.json").read_text())
                 assert set(m) >= {"detection", "label_accuracy", "recon_mse", "position_error", "velocity_error",
                                   "inference_s", "flow_epe", "reference"}
@@ -89,7 +93,7 @@ def test_changing_lr_touches_only_train_evaluate_report(repo):
     assert changed == {"train", "train_ablation", "train_variants"}, changed
     # Rerun one branch of the grid; metrics diff shows what moved.
     dvc("repro", "--single-item", "train@mass-farneback-buffer_flow",
-        "evaluate@mass-farneback-buffer_flow-ours", cwd=repo)
+        "evaluate@mass-farneback-buffer_flow", cwd=repo)
     diff = json.loads(dvc("metrics", "diff", "--json", cwd=repo))
     assert any("metrics/mass/farneback/buffer_flow/ours.json" in path or "dvclive/mass/farneback" in path
                for path in diff), diff

@@ -64,6 +64,12 @@ def test_npz_round_trip_and_errors(tmp_path):
     np.testing.assert_allclose(ff.backward(3), -fwd[2], atol=1e-2)
     with pytest.raises(DataError, match="no flow stored for frames 9 -> 10"):
         ff.forward(9)
+    forward_only = tmp_path / "sim-00003.npz"  # a split outside flow.backward_splits
+    save_flow(forward_only, np.array([0, 1]), np.array([1, 2, 3]), fwd, np.zeros((0, 8, 8, 2), np.float32))
+    ff = FlowFile(forward_only)
+    assert not ff.has_backward and ff.forward(1).shape == (8, 8, 2)
+    with pytest.raises(DataError, match="sim-00003.npz: holds no backward flows"):
+        ff.backward(1)
     with pytest.raises(DataError, match="sim-00009.npz: missing"):
         load_flow(tmp_path / "sim-00009.npz")
     bad = tmp_path / "sim-00001.npz"

@@ -24,6 +24,28 @@ def test_our_velocity_regimes():
     np.testing.assert_allclose(our_velocity(bounce)[0], [-5.0, 0.0])
 
 
+def test_our_velocity_picks_the_rolling_deceleration_that_acts():
+    from pipeline.camera import Camera
+    from pipeline.config import load_params
+    from pipeline.proposals import Replay
+
+    params = load_params("params.yaml")
+    camera = Camera.from_params(params["camera"], params["world"])
+    replay = Replay(camera, params["world"], 30)
+    replay.radii_px = camera.sphere_radius_px(np.array([0.04, 0.09]), np.array([0.04, 0.09]))
+    decel = replay.rolling_decelerations()  # (2 spheres, 2 rolling frictions), px / frame^2
+    # (5/7) c g / r at 256 px/m and 30 fps: 0.01 rolling friction, r = 0.04 m -> 0.50 px/frame^2
+    np.testing.assert_allclose(decel[0, 1], 5 / 7 * 0.01 * 9.81 / 0.04 * camera.pixels_per_metre / 900, rtol=1e-3)
+    direction = np.array([[0.6, 0.8], [-1.0, 0.0]])
+    t = np.arange(3.0)[:, None, None]
+    for k in range(2):
+        a = decel[:, k][:, None] * direction
+        v0 = 6.0 * direction
+        centres = 50 + v0 * t - 0.5 * a * t**2 + np.array([[0.03, -0.02], [-0.01, 0.02]]) * (t == 1)  # noise
+        want = v0 - a * 2  # the velocity at the last frame
+        np.testing.assert_allclose(our_velocity(centres, replay), want, atol=0.05)
+
+
 def test_mean_colour_inside_the_circle():
     img = np.full((40, 40, 3), 255, np.uint8)
     yy, xx = np.mgrid[:40, :40]
