@@ -110,21 +110,21 @@ flow:
     scale: 0.25
     train:
       max_sims: 0
-      pairs_per_sim: 4
+      pairs_per_sim: 6
       crop: 48
       iterations:
+      - 400
+      - 400
+      - 400
       - 300
       - 300
       - 300
-      - 200
-      - 200
-      - 200
       batch_size: 4
       lr: 0.0003
       moving_weight: 10
 train:
   epochs: 1
-  iterations: 100
+  iterations: 200
   batch_size: 8
   lr: 0.01
   momentum: 0.9

@@ -62,9 +62,9 @@ flow:
     scale: 0.25         # frames are resized by this before SpyNet (256 -> 64 px; 1.0 on a GPU)
     train:
       max_sims: 0       # 0: every train simulation of grid.settings
-      pairs_per_sim: 4  # consecutive-frame pairs per simulation, both directions
+      pairs_per_sim: 6  # consecutive-frame pairs per simulation, both directions
       crop: 48          # levels larger than this train on a random crop (pixels at SpyNet scale); 0: never
-      iterations: [300, 300, 300, 200, 200, 200]   # per level, coarse to fine
+      iterations: [400, 400, 400, 300, 300, 300]   # per level, coarse to fine
       batch_size: 4
       lr: 0.0003
       moving_weight: 10 # loss weight of sphere pixels against background pixels
@@ -72,7 +72,7 @@ flow:
 # The label classifier (thesis section 4.4): ResNet18, SGD, polynomial decay.
 train:
   epochs: 1
-  iterations: 100       # per epoch
+  iterations: 200       # per epoch
   batch_size: 8
   lr: 0.01              # the thesis's 0.1 diverges or collapses to one class from scratch here (README)
   momentum: 0.9

@@ -13,7 +13,6 @@ is 0: spheres rest on it). Bullet's default damping (0.04) is switched off.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 from functools import lru_cache

@@ -163,6 +163,20 @@ class Replay:
         return (cam.velocity_to_pixels(state[:, 0:3], state[:, 7:10], self.fps), cam.project(state[:, 0:3]))
 
 
+def greedy_pairs(cost: np.ndarray) -> list[tuple[int, int]]:
+    """One-to-one (row, column) pairs, cheapest first, of the finite entries of a cost matrix."""
+    cost = cost.copy()
+    pairs = []
+    for _ in range(min(cost.shape)):
+        i, j = np.unravel_index(np.argmin(cost), cost.shape)
+        if not np.isfinite(cost[i, j]):
+            break
+        pairs.append((int(i), int(j)))
+        cost[i, :] = np.inf
+        cost[:, j] = np.inf
+    return pairs
+
+
 def associate(points: np.ndarray, radii: np.ndarray, detections: np.ndarray, gate: float) -> np.ndarray:
     """Each predicted point -> the detection of the same size nearest to it (greedy, one-to-one).
 
@@ -174,18 +188,12 @@ def associate(points: np.ndarray, radii: np.ndarray, detections: np.ndarray, gat
         return out
     d = np.hypot(*(points[:, None, :] - detections[None, :, :2]).transpose(2, 0, 1))
     same_size = np.abs(detections[None, :, 2] - radii[:, None]) <= 0.25 * radii[:, None] + 1.0
-    cost = np.where(same_size & (d <= gate), d, np.inf)
-    for _ in range(min(cost.shape)):
-        i, j = np.unravel_index(np.argmin(cost), cost.shape)
-        if not np.isfinite(cost[i, j]):
-            break
+    for i, j in greedy_pairs(np.where(same_size & (d <= gate), d, np.inf)):
         out[i] = detections[j, :2]
-        cost[i, :] = np.inf
-        cost[:, j] = np.inf
     return out
 
 
-def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float) -> np.ndarray | None:
+def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float) -> np.ndarray:
     """Each sphere at t+q -> its detection at t+q-1, chosen with the one at t+q-2 (greedy, one-to-one).
 
     found (N, 3) at t+q; earlier: the detections at t+q-1 and t+q-2. A chain of same-size
@@ -201,14 +209,8 @@ def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float)
     near = lambda a, b: np.hypot(*(a[:, None, :2] - b[None, :, :2]).transpose(2, 0, 1)) <= gate  # noqa: E731
     ok = (size(found, d1) & near(found, d1))[:, :, None] & (size(d1, d2) & near(d1, d2))[None]
     second = np.linalg.norm(found[:, None, None, :2] - 2 * d1[None, :, None, :2] + d2[None, None, :, :2], axis=-1)
-    cost = np.where(ok, second, np.inf).min(axis=2)  # (N, len(d1))
-    for _ in range(min(cost.shape)):
-        i, j = np.unravel_index(np.argmin(cost), cost.shape)
-        if not np.isfinite(cost[i, j]):
-            break
+    for i, j in greedy_pairs(np.where(ok, second, np.inf).min(axis=2)):  # cost (N, len(d1))
         out[i] = d1[j, :2]
-        cost[i, :] = np.inf
-        cost[:, j] = np.inf
     return out
 
 

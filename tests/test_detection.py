@@ -11,7 +11,7 @@ import pytest
 from pipeline.camera import Camera
 from pipeline.detection import detect, detect_thesis, fit_circle
 from pipeline.generate import simulate
-from pipeline.metrics import DetectionTally, match
+from pipeline.metrics import DetectionTally
 from tests.conftest import composed
 
 SETTINGS = ["mass", "friction", "material", "mass_friction"]
