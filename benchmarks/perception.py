@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -39,7 +40,7 @@ def main() -> None:
     params = composed(["camera.width=256", "camera.height=256"])
     torch.set_num_threads(int(params["parallel"]["n_jobs"]))
     _, _, frames, _ = simulate(params, "mass", "test", 0)
-    g = gray(frames)
+    g = gray(np.stack(frames))
     pairs = [(g[i], g[i + 1]) for i in range(args.pairs)]
     model = SpyNet(levels=int(params["flow"]["spynet"]["levels"])).eval()
     scale = float(params["flow"]["spynet"]["scale"])
