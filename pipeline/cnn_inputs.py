@@ -33,6 +33,8 @@ def parse_input(name: str) -> tuple[str, bool]:
         raise ConfigError(f"grid inputs: unknown input {name!r}; expected one of {', '.join(INPUTS)}"
                           f" (optionally with {FULL_FRAME})")
     return kind, name != kind
+
+
 FLOW_SCALE = 10.0  # pixels per frame -> order-one network inputs
 
 

@@ -112,7 +112,8 @@ def evaluate(params: dict, setting: str, deanimators: dict[str, Deanimator], sim
             exact = (true[:, 0:3], true[:, 7:10], true[:, 10:13], true[:, 3:7])
             flat = np.column_stack([true[:, 0:2], radii])
             linear = (flat, true[:, 7:10] * [1, 1, 0], rolling_spin(true[:, 7:10] * [1, 1, 0], radii), None)
-            shared = {}  # the estimator-independent reference rollouts, computed once per window
+            shared = {ref: first.rollout(sim.balls, *start[:3], future, orientations=start[3])[0]  # estimator-free
+                      for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
             for name, deanimator in deanimators.items():
                 score = scores[name]
                 if not score.timings:  # warm-up: first calls allocate (oneDNN, OpenCV); time the steady state
@@ -130,12 +131,10 @@ def evaluate(params: dict, setting: str, deanimators: dict[str, Deanimator], sim
                 cnn_labels = {int(g): int(pred.labels[k]) for g, k, _ in pairs}
                 relabelled = [deanimator.relabel(b, cnn_labels[i]) if i in cnn_labels else b
                               for i, b in enumerate(sim.balls)]
-                for ref, balls, start in (("gt_state", sim.balls, exact),
-                                          ("gt_linear_rolling_spin", sim.balls, linear),
-                                          ("gt_state_cnn_labels", relabelled, exact)):
-                    if ref not in shared or ref == "gt_state_cnn_labels":
-                        shared[ref], _ = first.rollout(balls, *start[:3], future, orientations=start[3])
-                    score.refs[ref].add(cam, fps, shared[ref], pos_px[:, future_px], vel_px[:, future_px])
+                rolled = {**shared, "gt_state_cnn_labels": first.rollout(relabelled, *exact[:3], future,
+                                                                          orientations=exact[3])[0]}
+                for ref, states in rolled.items():
+                    score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px])
     if cam is None or not scores[next(iter(scores))].timings:
         raise DataError(f"{sims_root}: no test windows to evaluate")
     mm_per_px = 1000.0 / cam.pixels_per_metre

@@ -180,7 +180,8 @@ def sim_flows(sim_dir: Path, setting: str, split: str, params: dict, method: str
     epe = np.zeros(4)  # mask sum, mask count, frame sum, frame count
     for k, x in enumerate(pairs if scored else []):
         x = int(x)
-        for flow, src, dst in ((forward[k], x, x + 1), *(((backward[k], x + 1, x),) if len(backward) else ())):
+        directions = [(forward[k], x, x + 1)] + ([(backward[k], x + 1, x)] if len(backward) else [])
+        for flow, src, dst in directions:
             mask = sim.masks[at[src]]
             gt = ground_truth_flow(mask, centres[:, src], centres[:, dst])
             err = np.linalg.norm(flow.astype(np.float32) - gt, axis=-1)

@@ -99,7 +99,7 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     size = np.abs(second).max(axis=1, keepdims=True)
     central = (c3 - c1) / 2
     quadratic = central + second
-    collision = COLLISION if replay is None else replay.collision
+    collision = COLLISION if replay is None else replay.sliding
     v = np.where(size <= SMOOTH, central, np.where(size <= collision, quadratic, last))
     if replay is not None:  # rolling: the world's rolling decelerations, one of which acts
         decel = replay.rolling_decelerations()  # (N, K) px / frame^2
@@ -120,9 +120,10 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
 class Replay:
     """What our velocity knows of the world's physics (set `radii_px` per window).
 
-    The rolling decelerations of the world's rolling frictions, and one frame of
-    PyBullet from t+q-1 with every sphere at its centre there (`__call__`). The state at t+q-1 is the last one before a collision inside the last frame: its
-    velocity is the displacement from t+q-2, the spin that of rolling, the mass the
+    The rolling decelerations of the world's rolling frictions, the sliding one (above
+    it, a change of velocity is a collision), and one frame of PyBullet from t+q-1 with
+    every sphere at its centre there (`__call__`). The state at t+q-1 is the last one
+    before a collision inside the last frame: its velocity is the displacement from t+q-2, the spin that of rolling, the mass the
     one the world's sets tie to the nearest radius, the rolling friction the mean.
     """
 
@@ -131,17 +132,14 @@ class Replay:
         self.camera, self.world, self.fps = camera, world, fps
         self.rolling_frictions = np.asarray(world["rolling_frictions"] if rolling_frictions is None
                                             else sorted(set(rolling_frictions)), dtype=float)
-        px = camera.pixels_per_metre / fps**2  # m/s^2 -> px/frame^2
-        # Sliding friction decelerates by mu_l g; above it, a change of velocity is a collision.
-        self.sliding = float(world["lateral_friction"]) * float(world["gravity"]) * px
-        self.collision = self.sliding
+        self.px = camera.pixels_per_metre / fps**2  # m/s^2 -> px/frame^2
+        self.sliding = float(world["lateral_friction"]) * float(world["gravity"]) * self.px  # mu_l g
         self.radii_px = np.zeros(0)
 
     def rolling_decelerations(self) -> np.ndarray:
         """(N, K): a solid sphere rolling against rolling friction c decelerates by (5/7) c g / r."""
         radii = self.camera.sphere_radius_m(self.radii_px)
-        px = self.camera.pixels_per_metre / self.fps**2
-        return 5.0 / 7.0 * self.rolling_frictions[None, :] * float(self.world["gravity"]) / radii[:, None] * px
+        return 5.0 / 7.0 * self.rolling_frictions[None, :] * float(self.world["gravity"]) / radii[:, None] * self.px
 
     def __call__(self, centres: np.ndarray):
         from pipeline.physics import Ball, World, rolling_spin
@@ -177,6 +175,11 @@ def greedy_pairs(cost: np.ndarray) -> list[tuple[int, int]]:
     return pairs
 
 
+def same_size(radii_a: np.ndarray, radii_b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)): radii close enough to be one sphere (detections vary ~1 px and ~25% at overlaps)."""
+    return np.abs(radii_b[None, :] - radii_a[:, None]) <= 0.25 * radii_a[:, None] + 1.0
+
+
 def associate(points: np.ndarray, radii: np.ndarray, detections: np.ndarray, gate: float) -> np.ndarray:
     """Each predicted point -> the detection of the same size nearest to it (greedy, one-to-one).
 
@@ -187,8 +190,7 @@ def associate(points: np.ndarray, radii: np.ndarray, detections: np.ndarray, gat
     if len(detections) == 0 or len(points) == 0:
         return out
     d = np.hypot(*(points[:, None, :] - detections[None, :, :2]).transpose(2, 0, 1))
-    same_size = np.abs(detections[None, :, 2] - radii[:, None]) <= 0.25 * radii[:, None] + 1.0
-    for i, j in greedy_pairs(np.where(same_size & (d <= gate), d, np.inf)):
+    for i, j in greedy_pairs(np.where(same_size(radii, detections[:, 2]) & (d <= gate), d, np.inf)):
         out[i] = detections[j, :2]
     return out
 
@@ -205,9 +207,9 @@ def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float)
     out = np.full((len(found), 2), np.nan)
     if len(found) == 0 or len(d1) == 0 or len(d2) == 0:
         return out
-    size = lambda a, b: np.abs(a[:, None, 2] - b[None, :, 2]) <= 0.25 * a[:, None, 2] + 1.0  # noqa: E731
     near = lambda a, b: np.hypot(*(a[:, None, :2] - b[None, :, :2]).transpose(2, 0, 1)) <= gate  # noqa: E731
-    ok = (size(found, d1) & near(found, d1))[:, :, None] & (size(d1, d2) & near(d1, d2))[None]
+    link = lambda a, b: same_size(a[:, 2], b[:, 2]) & near(a, b)  # noqa: E731
+    ok = link(found, d1)[:, :, None] & link(d1, d2)[None]
     second = np.linalg.norm(found[:, None, None, :2] - 2 * d1[None, :, None, :2] + d2[None, None, :, :2], axis=-1)
     for i, j in greedy_pairs(np.where(ok, second, np.inf).min(axis=2)):  # cost (N, len(d1))
         out[i] = d1[j, :2]

@@ -37,15 +37,15 @@ def main() -> None:
     if not first:
         raise DataError(f"{sims}: no test simulations")
     info = load_info(first[0])
+    flow_metrics = Path("metrics/flow") / args.setting / f"{args.flow}.json"
+    if not flow_metrics.is_file():
+        raise DataError(f"{flow_metrics}: missing (run the flow stage)")
+    flow_epe = json.loads(flow_metrics.read_text())["flow_epe"]
     spynet = load_spynet("models/spynet/model.pt") if args.flow == "spynet" else None
     camera = Camera.from_json(info["camera"])
     deanimators = {est: Deanimator(cnn, meta, params, camera, int(info["fps"]), args.flow, est, spynet)
                    for est in ESTIMATORS}
     results = evaluate(params, args.setting, deanimators, sims)
-    flow_metrics = Path("metrics/flow") / args.setting / f"{args.flow}.json"
-    if not flow_metrics.is_file():
-        raise DataError(f"{flow_metrics}: missing (run the flow stage)")
-    flow_epe = json.loads(flow_metrics.read_text())["flow_epe"]
     out = Path("metrics") / name
     out.mkdir(parents=True, exist_ok=True)
     for est, (metrics, rows) in results.items():

@@ -7,7 +7,7 @@ from pathlib import Path
 from pipeline.config import load_params
 from pipeline.errors import ConfigError
 from pipeline.flow import FLOW_METHODS, flow_setting, load_spynet
-from pipeline.scene import check_setting
+from pipeline.scene import SPLITS, check_setting
 from stages._cli import run
 
 
@@ -22,7 +22,7 @@ def main() -> None:
     if args.flow not in FLOW_METHODS:
         raise ConfigError(f"grid.flows: unknown flow method {args.flow!r}; expected one of {', '.join(FLOW_METHODS)}")
     splits = params["flow"]["backward_splits"]
-    if not isinstance(splits, list) or "test" not in splits or not set(splits) <= {"train", "val", "test"}:
+    if not isinstance(splits, list) or "test" not in splits or not set(splits) <= set(SPLITS):
         raise ConfigError(f"flow.backward_splits: a list of splits that includes test (the thesis's estimator is "
                           f"scored there), got {splits!r}")
     model = load_spynet("models/spynet/model.pt") if args.flow == "spynet" else None
