@@ -154,6 +154,7 @@ stages:
       - pipeline/detection.py
       - pipeline/physics.py
       - pipeline/cnn.py
+      - pipeline/precision.py
       - pipeline/cnn_inputs.py
       - pipeline/flow.py
       - pipeline/spynet.py
@@ -171,6 +172,7 @@ stages:
       - flow
       - world
       - camera.sphere_segments
+      - evaluate
     metrics: &evaluate_metrics
       - metrics/${item.setting}/${item.flow}/${item.input}/ours.json:
           cache: false
@@ -214,6 +216,7 @@ stages:
       - reference/thesis_results.json
       - pipeline/deanimate.py
       - pipeline/cnn.py
+      - pipeline/precision.py
       - pipeline/generate.py
       - metrics
       - models
@@ -223,6 +226,7 @@ stages:
       - generate
       - camera
       - flow.windows
+      - evaluate
     outs:
       - reports:
           cache: false

@@ -93,7 +93,7 @@ flow:
   windows:
     train: 4
     val: 2
-    test: 2
+    test: 4
   backward_splits:
   - test
   farneback:
@@ -130,8 +130,11 @@ train:
   momentum: 0.9
   weight_decay: 0.0001
   poly_power: 1.0
+  augment: true
   crop: 128
   size: 48
+evaluate:
+  precision: auto
 parallel:
   n_jobs: 2
   backend: loky

@@ -52,7 +52,7 @@ def main() -> None:
         times[est] = {k: 1e3 * float(np.median([p[k] for p in parts])) for k in parts[0]}
         times[est]["total"] = 1e3 * float(np.median([sum(p.values()) for p in parts]))
     print(f"inference, median ms per prediction ({len(windows)} windows, {args.flow}, "
-          f"{torch.get_num_threads()} torch threads, CNN input {tr['size']} px)")
+          f"{torch.get_num_threads()} torch threads, CNN input {tr['size']} px, precision {params['evaluate']['precision']})")
     for est, t in times.items():
         parts = ", ".join(f"{k} {v:.1f}" for k, v in t.items() if k != "total")
         print(f"  {est:7s} {t['total']:7.1f} ms  ({parts})   ratio to thesis {t['total'] / times['thesis']['total']:.2f}")

@@ -46,7 +46,7 @@ flow:
   windows:              # buffer windows per simulation, drawn uniformly from the valid starts
     train: 4
     val: 2
-    test: 2
+    test: 4             # 20 sims x 4 windows x 3 spheres: a label accuracy good to about +-0.02
   backward_splits: [test]  # splits that also store backward flows: only the thesis's backtracking reads them
   farneback:            # OpenCV's standard parameters
     pyr_scale: 0.5
@@ -78,8 +78,13 @@ train:
   momentum: 0.9
   weight_decay: 0.0001
   poly_power: 1.0
+  augment: true         # each batch in a random one of the square's 8 symmetries (not in the thesis; README)
   crop: 128             # frame pixels around the proposal's q centres; 0: the full frame
   size: 48              # network input size (the crop is resized to it)
+
+# De-animating a test window (evaluate, report).
+evaluate:
+  precision: auto       # the CNN and SpyNet at test time; auto: bfloat16 where the CPU has it natively, else float32
 
 # Local workers (joblib). Output is identical for any n_jobs.
 parallel:

@@ -38,6 +38,12 @@ def parse_input(name: str) -> tuple[str, bool]:
 FLOW_SCALE = 10.0  # pixels per frame -> order-one network inputs
 
 
+def flow_channels(kind: str, q: int) -> list[tuple[int, int]]:
+    """The (u, v) channel pairs of the flow planes in an input of this kind (after the 3q frame channels)."""
+    first = 3 * q if kind == "buffer_flow" else 0
+    return [] if kind == "buffer" else [(first + 2 * i, first + 2 * i + 1) for i in range(q - 1)]
+
+
 def _window(image: np.ndarray, x0: int, y0: int, crop: int) -> np.ndarray:
     """crop x crop pixels from (x0, y0) on, zero outside the image."""
     h, w = image.shape[:2]
@@ -70,18 +76,16 @@ def proposal_input(frames: list[np.ndarray], flows: list[np.ndarray], circles: n
     else:
         x0 = y0 = 0
         view, shape = (lambda image: image), (h, w)
+    resize = (lambda a: a) if shape[0] == size else \
+        (lambda a: cv2.resize(a, (size, size), interpolation=cv2.INTER_AREA).reshape(size, size, -1))
     planes = []
     if kind in ("buffer_flow", "buffer"):
         for frame, (x, y, r) in zip(frames, circles):
-            planes.append(view(frame).astype(np.float32) / 255.0 * disc(shape, x - x0, y - y0, r)[..., None])
+            planes.append(resize(view(frame).astype(np.float32) / 255.0 * disc(shape, x - x0, y - y0, r)[..., None]))
     if kind in ("buffer_flow", "flow"):
         for flow, (x, y, r) in zip(flows, circles[:-1]):
-            planes.append(view(flow).astype(np.float32) / FLOW_SCALE * disc(shape, x - x0, y - y0, r)[..., None])
-    stack = np.concatenate(planes, axis=-1)
-    if stack.shape[0] != size:
-        stack = np.stack([cv2.resize(stack[..., c], (size, size), interpolation=cv2.INTER_AREA)
-                          for c in range(stack.shape[-1])], axis=-1)
-    return np.ascontiguousarray(stack.transpose(2, 0, 1))
+            planes.append(resize(view(flow).astype(np.float32) / FLOW_SCALE * disc(shape, x - x0, y - y0, r)[..., None]))
+    return np.ascontiguousarray(np.concatenate(planes, axis=-1).transpose(2, 0, 1))
 
 
 def sim_inputs(sim_dir: Path, flow_path: Path, rows: pd.DataFrame, q: int, kind: str, crop: int, size: int):

@@ -5,7 +5,9 @@ evaluation measures what a user running it on footage would get. The estimator
 picks the perception: `ours` (our detector, sub-pixel centres in every buffer
 frame, our velocity) or `thesis` (SimpleBlobDetector, flow backtracking at the
 centre pixel, velocity from the flow at the centre pixel). Both put the spin of
-rolling without slipping on every sphere and share the CNN.
+rolling without slipping on every sphere and share the CNN. The thesis takes the
+CNN's label; ours weighs the CNN's probabilities by how well each label's rolling
+friction explains the motion of the sphere's centres (`friction_likelihood`).
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from pipeline.cnn import fuse_batch_norm
 from pipeline.cnn_inputs import proposal_input
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
-from pipeline.proposals import Replay, window_proposals
+from pipeline.precision import for_inference
+from pipeline.proposals import Replay, friction_likelihood, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
 
@@ -35,7 +38,8 @@ class Prediction:
     circles: np.ndarray       # (q, N, 3) proposals in the buffer frames (pixels)
     colours: np.ndarray       # (N, 3) in [0, 1]
     velocity_px: np.ndarray   # (N, 2) at t+q, pixels per frame
-    labels: np.ndarray        # (N,) CNN labels
+    labels: np.ndarray        # (N,) the estimator's labels
+    cnn_labels: np.ndarray    # (N,) the CNN's own (the thesis's estimator: the same)
     balls: list[Ball]         # recovered intrinsics
     states: np.ndarray        # (steps + 1, N, 13) world states from t+q on
     timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics
@@ -63,11 +67,17 @@ def window_flows(frames: list[np.ndarray], method: str, flow_params: dict, model
 class Deanimator:
     def __init__(self, cnn, meta: dict, params: dict, camera: Camera, fps: int, flow: str, estimator: str,
                  spynet=None):
-        self.cnn, self.meta, self.params = fuse_batch_norm(copy.deepcopy(cnn)), meta, params
-        self.camera, self.fps, self.flow, self.estimator, self.spynet = camera, fps, flow, estimator, spynet
+        precision = params["evaluate"]["precision"]
+        self.cnn = for_inference(fuse_batch_norm(copy.deepcopy(cnn)), precision)
+        self.spynet = for_inference(copy.deepcopy(spynet), precision) if spynet is not None else None
+        self.meta, self.params = meta, params
+        self.camera, self.fps, self.flow, self.estimator = camera, fps, flow, estimator
         self.world = params["world"]
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
-                       if estimator == "ours" else None)  # the physics our velocity knows
+                       if estimator == "ours" else None)  # the physics our velocity and labels know
+        if self.replay is not None:  # label -> its rolling friction's column in friction_likelihood
+            self.friction_index = np.searchsorted(self.replay.rolling_frictions,
+                                                  [row["rolling_friction"] for row in meta["labels"]])
 
     def balls(self, labels: np.ndarray, radii_m: np.ndarray, colours: np.ndarray) -> list[Ball]:
         table = self.meta["labels"]
@@ -84,12 +94,13 @@ class Deanimator:
         return replace(ball, label=int(label), mass=float(row["mass"]), rolling_friction=float(row["rolling_friction"]))
 
     def classify(self, frames, forward, circles) -> np.ndarray:
+        """(N, labels) the CNN's probabilities."""
         if circles.shape[1] == 0:
-            return np.zeros(0, dtype=np.int64)
+            return np.zeros((0, len(self.meta["labels"])))
         kind, crop, size = self.meta["kind"], int(self.meta["crop"]), int(self.meta["size"])
         x = np.stack([proposal_input(frames, forward, circles[:, k], kind, crop, size) for k in range(circles.shape[1])])
-        with torch.no_grad():
-            return self.cnn(torch.from_numpy(x)).argmax(1).numpy()
+        with torch.inference_mode():
+            return torch.softmax(self.cnn(torch.from_numpy(x)).double(), 1).numpy()
 
     def rollout(self, balls, positions, velocities, spins, steps: int, render_steps=(), orientations=None):
         """World states (steps + 1, N, 13) from the given state, and {step: rendered frame} for render_steps."""
@@ -134,7 +145,11 @@ class Deanimator:
         timings["detection"] = time.perf_counter() - start
 
         start = time.perf_counter()
-        labels = self.classify(frames, [forward[i] for i in sorted(forward)], circles)
+        probs = self.classify(frames, [forward[i] for i in sorted(forward)], circles)
+        cnn_labels = probs.argmax(1)
+        if self.replay is not None:  # the CNN's belief times the motion's evidence on each label's friction
+            probs = probs * friction_likelihood(circles[..., :2], self.replay)[:, self.friction_index]
+        labels = probs.argmax(1)
         timings["cnn"] = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -145,4 +160,4 @@ class Deanimator:
         balls = self.balls(labels, radii, colours)
         states, _ = self.rollout(balls, positions, velocities, rolling_spin(velocities, radii), steps)
         timings["physics"] = time.perf_counter() - start
-        return Prediction(circles, colours, velocity_px, labels, balls, states, timings)
+        return Prediction(circles, colours, velocity_px, labels, cnn_labels, balls, states, timings)

@@ -67,13 +67,14 @@ class Score:
     def __init__(self, future: int):
         self.tally, self.errors = DetectionTally(), StepErrors(future)
         self.refs = {name: StepErrors(future) for name in REFERENCES}
-        self.label_hits, self.recon, self.timings = [], [], []
+        self.label_hits, self.cnn_hits, self.recon, self.timings = [], [], [], []
 
     def metrics(self, mm_per_px: float) -> dict:
         total = [sum(t.values()) for t in self.timings]
         return {
             "detection": self.tally.scores(),
             "label_accuracy": float(np.mean(self.label_hits)) if self.label_hits else 0.0,
+            "label_accuracy_cnn": float(np.mean(self.cnn_hits)) if self.cnn_hits else 0.0,  # the CNN alone
             "recon_mse": float(np.mean(self.recon)),
             **self.errors.summary(REPORT_STEPS),
             "inference_s": {**mean_sd(total),
@@ -125,11 +126,13 @@ def evaluate(params: dict, setting: str, deanimators: dict[str, Deanimator], sim
                     g = np.array([p[0] for p in pairs])
                     k = np.array([p[1] for p in pairs])
                     score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px])
-                    score.label_hits += (pred.labels[k] == np.array([sim.balls[i].label for i in g])).tolist()
+                    true_labels = np.array([sim.balls[i].label for i in g])
+                    score.label_hits += (pred.labels[k] == true_labels).tolist()
+                    score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
                 score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
 
-                cnn_labels = {int(g): int(pred.labels[k]) for g, k, _ in pairs}
-                relabelled = [deanimator.relabel(b, cnn_labels[i]) if i in cnn_labels else b
+                predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
+                relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b
                               for i, b in enumerate(sim.balls)]
                 rolled = {**shared, "gt_state_cnn_labels": first.rollout(relabelled, *exact[:3], future,
                                                                           orientations=exact[3])[0]}

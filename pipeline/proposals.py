@@ -48,6 +48,10 @@ PROPOSAL_COLUMNS = {
 SMOOTH = 0.25     # rolling deceleration is ~0.02 px/frame^2; centre noise gives ~0.1
 COLLISION = 3.0   # sliding friction decelerates by at most mu_l g (~1.4 px/frame^2 at 256 px/m)
 REPLAY_AGREEMENT = 1.5  # pixels (L1) between the replayed and the seen centre at t+q
+# The motion's evidence on rolling friction (friction_likelihood).
+ACCEL_SD = 0.1     # px/frame^2: a second difference of centres good to ~0.04 px
+OUTLIER = 0.05     # share of buffers that defy the rolling law (a graze, a slip, a sphere pinned at rest)
+REST_SPEED = 0.1   # px/frame: below it a sphere has come to rest
 
 
 def sample_bilinear(field: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -115,6 +119,33 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
         agree = collided & (np.abs(c_sim - c3).sum(axis=1) <= REPLAY_AGREEMENT)
         v[agree] = v_sim[agree]
     return v
+
+
+def friction_likelihood(centres: np.ndarray, replay: "Replay") -> np.ndarray:
+    """(N, K): how well each of `replay.rolling_frictions` explains the buffer's motion (centres (q, N, 2)).
+
+    A rolling sphere decelerates by a_k = (5/7) c_k g / r: its deceleration along the
+    motion, seen with noise ACCEL_SD, is Gaussian about a_k (with an OUTLIER floor). A
+    sphere at rest has stopped, which a friction does at a rate proportional to a_k (the
+    chance of a start speed below a_k t), so rest weighs each friction by a_k (with the same
+    floor: no evidence outweighs a CNN surer than 1 - OUTLIER). A sliding or colliding
+    sphere, or a buffer shorter than three frames, says nothing (all ones).
+    """
+    n, k = centres.shape[1], len(replay.rolling_frictions)
+    out = np.ones((n, k))
+    if len(centres) < 3 or n == 0:
+        return out
+    c1, c2, c3 = centres[-3], centres[-2], centres[-1]
+    second, central = c3 - 2 * c2 + c1, (c3 - c1) / 2
+    size, speed = np.abs(second).max(axis=1), np.linalg.norm(central, axis=1)
+    decel = replay.rolling_decelerations()  # (N, K)
+    seen = -(second * central).sum(axis=1) / np.maximum(speed, 1e-12)
+    rolling = size <= (decel.max(axis=1) + replay.sliding) / 2
+    gauss = np.exp(-0.5 * ((seen[:, None] - decel) / ACCEL_SD) ** 2)
+    out[rolling] = ((1 - OUTLIER) * gauss + OUTLIER)[rolling]
+    rest = (speed < REST_SPEED) & (size < REST_SPEED)
+    out[rest] = ((1 - OUTLIER) * decel / decel.max(axis=1, keepdims=True) + OUTLIER)[rest]
+    return out
 
 
 class Replay:

@@ -120,10 +120,16 @@ def markdown(params: dict, res: Results) -> str:
                 m = res.eval(s, flow, estimator=e)
                 cells += [f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}" if m else "—",
                           fmt(m["label_accuracy"]) if m else "—"]
+                if e == "ours":
+                    cells.append(fmt(m.get("label_accuracy_cnn")) if m else "—")
             cells += [f"{fmt(pub.get('time'))} ± {fmt(pub.get('time_sd'))}", fmt(pub.get("label_accuracy"))]
             rows.append(cells)
-    head = ["setting", "flow"] + [f"{h} {e}" for e in estimators for h in ("time (s)", "label acc")]
-    out += [table(head + ["published time", "published label acc"], rows), ""]
+    head = ["setting", "flow"] + [h for e in estimators
+                                  for h in (f"time (s) {e}", f"label acc {e}", *(["CNN alone"] if e == "ours" else []))]
+    out += ["`label acc ours` weighs the CNN's probabilities by how well each label's rolling friction explains "
+            "the motion of the sphere's buffer centres; `CNN alone` is the CNN's own label on the same proposals; "
+            "the thesis's estimator takes the CNN's label.", "",
+            table(head + ["published time", "published label acc"], rows), ""]
 
     rows = []
     for s in settings:
@@ -174,7 +180,7 @@ def markdown(params: dict, res: Results) -> str:
             rows.append([s, f"ours ({f0})", *(fmt(m["position_error"][k]["mean"], 3) for k in STEPS)])
         out += ["Reference rollouts isolating the error sources (position error in pixels): from the exact true "
                 "state (the physics round trip), from the true linear state with the rolling spin, from the true "
-                "state with the CNN's labels, and ours.", "",
+                "state with our estimator's labels (`gt_state_cnn_labels`), and ours.", "",
                 table(["setting", "start state", *(f"pos {k}" for k in STEPS)], rows), ""]
 
     ab, var = params["grid"]["ablation"], params["grid"]["variants"]
@@ -190,8 +196,10 @@ def markdown(params: dict, res: Results) -> str:
                 m = res.eval(s, flow, kind, e)
                 if m:
                     rows.append([s, flow, kind, e, f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}",
-                                 fmt(m["label_accuracy"]), fmt(pub.get("label_accuracy"))])
-    out += [table(["setting", "flow", "CNN input", "estimator", "time (s)", "label acc", "published label acc"], rows), ""]
+                                 fmt(m["label_accuracy"]), fmt(m.get("label_accuracy_cnn", m["label_accuracy"])),
+                                 fmt(pub.get("label_accuracy"))])
+    out += [table(["setting", "flow", "CNN input", "estimator", "time (s)", "label acc", "CNN alone",
+                   "published label acc"], rows), ""]
 
     rows = []
     for s in var["settings"]:
@@ -202,14 +210,14 @@ def markdown(params: dict, res: Results) -> str:
                     continue
                 crop, full = res.eval(s, flow, base), res.eval(s, flow, kind)
                 if crop and full:
-                    rows.append([s, flow, base, fmt(crop["label_accuracy"]), fmt(full["label_accuracy"]),
-                                 fmt(crop["label_accuracy"] - full["label_accuracy"])])
+                    for what, key in (("CNN alone", "label_accuracy_cnn"), ("our estimator", "label_accuracy")):
+                        rows.append([s, flow, base, what, fmt(crop[key]), fmt(full[key]), fmt(crop[key] - full[key])])
     tr = params["train"]
     out += ["## What cropping costs", "",
             f"The CPU profile feeds the CNN a {tr['crop']}-pixel crop around the proposal's q centres resized to "
             f"{tr['size']} px; the thesis fed full frames. Same network, same training budget, the full frame "
-            f"resized to {tr['size']} px instead (label accuracy, our estimator):", "",
-            table(["setting", "flow", "input", "crop", "full frame", "crop - full"], rows), ""]
+            f"resized to {tr['size']} px instead (label accuracy on our proposals):", "",
+            table(["setting", "flow", "input", "labels", "crop", "full frame", "crop - full"], rows), ""]
 
     out += ["## Optical flow end-point error", "",
             "Test split, against ground-truth flow (a sphere's pixels move with its projected centre; background 0), "
@@ -223,6 +231,35 @@ def markdown(params: dict, res: Results) -> str:
                              f"{m['ms_per_pair']:.1f}", f"{m['npz_kb_per_sim']:.0f}"])
     out += [table(["setting", "flow", "EPE in masks (px)", "EPE over frame (px)", "ms per pair", "npz kB per sim"], rows), ""]
     return "\n".join(out)
+
+
+def evaluated(params: dict) -> list[tuple[str, str, str]]:
+    """Every (setting, flow, input) the grid evaluates."""
+    g = params["grid"]
+    cells = [(s, f, "buffer_flow") for s in g["settings"] for f in g["flows"]]
+    for part in (g["ablation"], g["variants"]):
+        cells += [(s, f, k) for s in part["settings"] for f in part["flows"] for k in part["inputs"]]
+    return cells
+
+
+def worse_than_baseline(params: dict, res: Results) -> list[str]:
+    """Where our estimator does worse than the thesis's, run side by side on the same windows."""
+    notes = []
+    for s, flow, kind in evaluated(params):
+        ours, base = res.eval(s, flow, kind, "ours"), res.eval(s, flow, kind, "thesis")
+        if not ours or not base:
+            continue
+        name = f"{s}/{flow}/{kind}"
+        higher_better = [("detection F1", ours["detection"]["f1"], base["detection"]["f1"]),
+                         ("label accuracy", ours["label_accuracy"], base["label_accuracy"])]
+        lower_better = [("reconstruction MSE", ours["recon_mse"], base["recon_mse"]),
+                        ("time per prediction (s)", ours["inference_s"]["mean"], base["inference_s"]["mean"])]
+        for k in STEPS:
+            lower_better += [(f"position error at step {k}", ours["position_error"][k]["mean"], base["position_error"][k]["mean"]),
+                             (f"velocity error at step {k}", ours["velocity_error"][k]["mean"], base["velocity_error"][k]["mean"])]
+        notes += [f"{name}: {what} {a:.4f} against {b:.4f}" for what, a, b in higher_better if a < b]
+        notes += [f"{name}: {what} {a:.4f} against {b:.4f}" for what, a, b in lower_better if a > b]
+    return notes
 
 
 def worse_than_thesis(params: dict, res: Results) -> list[str]:

@@ -61,9 +61,27 @@ def evaluate_accuracy(model: nn.Module, x: np.ndarray, y: np.ndarray, batch: int
     return loss / len(x), correct / len(x)
 
 
+def dihedral(x: torch.Tensor, element: int, flows: list[tuple[int, int]]) -> torch.Tensor:
+    """One of the 8 symmetries of the square (bits: transpose, mirror x, mirror y) applied to a batch
+    (B, C, H, W), the flow planes' components transformed with the image: the physics has no preferred
+    direction, so each symmetric copy is as real a sample as the original."""
+    u, v = [a for a, _ in flows], [b for _, b in flows]
+    if element & 1:
+        x = x.transpose(2, 3).clone()
+        x[:, u + v] = x[:, v + u]
+    if element & 2:
+        x = x.flip(3)
+        x[:, u] = -x[:, u]
+    if element & 4:
+        x = x.flip(2)
+        x[:, v] = -x[:, v]
+    return x
+
+
 def train_classifier(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarray, num_labels: int,
-                     tr: dict, seed: int, live=None, progress: bool = True) -> nn.Module:
-    """The thesis's regime: cross-entropy, SGD with momentum and weight decay, polynomial decay."""
+                     tr: dict, seed: int, live=None, progress: bool = True, flows: list[tuple[int, int]] = ()) -> nn.Module:
+    """The thesis's regime: cross-entropy, SGD with momentum and weight decay, polynomial decay; with
+    `tr["augment"]`, each batch in a random one of the square's symmetries (`flows`: the flow channels)."""
     from tqdm import tqdm
 
     torch.manual_seed(seed)
@@ -81,7 +99,10 @@ def train_classifier(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarra
         for it in range(iters):
             model.train()
             idx = torch.randint(len(x), (batch,), generator=gen)
-            logits = model(xt[idx])
+            inputs = xt[idx]
+            if tr.get("augment"):
+                inputs = dihedral(inputs, int(torch.randint(8, (1,), generator=gen)), list(flows))
+            logits = model(inputs)
             loss = nn.functional.cross_entropy(logits, yt[idx])
             opt.zero_grad()
             loss.backward()

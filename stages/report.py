@@ -13,7 +13,7 @@ from pipeline.config import load_params
 from pipeline.deanimate import Deanimator
 from pipeline.flow import load_spynet
 from pipeline.report import (Results, animation, error_figure, markdown, qualitative_figure, showcase,
-                             worse_than_thesis)
+                             worse_than_baseline, worse_than_thesis)
 from stages._cli import run
 
 STEPS = (1, 5, 10, 20)
@@ -56,6 +56,11 @@ def main() -> None:
                ", ".join(f"[{s}](figures/rollout_{s}.gif)" for s in params["grid"]["settings"]), ""]
     worse = worse_than_thesis(params, res)
     notes = ["## Still worse than the thesis", ""] + ([f"- {w}" for w in worse] or ["- nothing in these tables."]) + [""]
+    behind = worse_than_baseline(params, res)
+    notes += ["## Where our estimator trails the thesis's estimator in this run", "",
+              "Same windows, same CNN, every evaluated row of the grid.", ""]
+    notes += [f"- {w}" for w in behind] or ["- nowhere: ours is at least as good in every row and every column."]
+    notes += [""]
     (tmp / "README.md").write_text(text + "\n".join(figures) + "\n" + "\n".join(notes))
     shutil.rmtree(out, ignore_errors=True)
     os.replace(tmp, out)

@@ -8,7 +8,7 @@ import torch
 from dvclive import Live
 
 from pipeline.cnn import save_checkpoint
-from pipeline.cnn_inputs import parse_input
+from pipeline.cnn_inputs import flow_channels, parse_input
 from pipeline.config import load_params
 from pipeline.errors import ConfigError
 from pipeline.scene import check_setting, label_table
@@ -36,7 +36,8 @@ def main() -> None:
     labels = label_table(args.setting, params["world"])
     name = f"{args.setting}/{args.flow}/{args.input}"
     with Live(dir=f"dvclive/{name}", dvcyaml=None, save_dvc_exp=False, report=None) as live:
-        model = train_classifier(x, y, xv, yv, len(labels), tr, int(params["seed"]), live=live)
+        model = train_classifier(x, y, xv, yv, len(labels), tr, int(params["seed"]), live=live,
+                                 flows=flow_channels(kind, int(params["buffer"]["q"])))
         _, val_acc = evaluate_accuracy(model, xv, yv)
         live.summary["val_accuracy"] = val_acc
         live.summary["train_samples"] = len(x)

@@ -79,6 +79,8 @@ def test_deanimation_of_rendered_frames(sims, tmp_path, estimator):
     d = Deanimator(model, meta, params, cam, info["fps"], "farneback", estimator)
     pred = d.predict([frames[11], frames[12], frames[13]], 5)
     assert pred.states.shape[0] == 6 and set(pred.timings) == {"flow", "detection", "cnn", "physics"}
+    if estimator == "thesis":  # the CNN's label as it is; ours weighs it by the motion (mass: one friction, no change)
+        np.testing.assert_array_equal(pred.labels, pred.cnn_labels)
     true = cam.project(states[:, 13:19, :3])
     errors = []
     for k in range(pred.circles.shape[1]):

@@ -1,0 +1,40 @@
+"""The arithmetic the networks run in at test time (evaluate, report; training stays float32).
+
+bfloat16 on a CPU with native bf16 (AVX512-BF16 / AMX, oneDNN, channels-last) runs our
+ResNet18 ~1.7x and SpyNet ~3.4x faster than float32; on one without it bf16 is emulated
+and slower, so `auto` picks it only where it is native.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def inference_dtype(precision: str) -> torch.dtype:
+    from pipeline.errors import ConfigError
+    if precision not in PRECISIONS:
+        raise ConfigError(f"evaluate.precision: {precision!r}; expected one of {', '.join(PRECISIONS)}")
+    native = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    return torch.bfloat16 if precision == "bfloat16" or (precision == "auto" and native) else torch.float32
+
+
+class Cast(nn.Module):
+    """A float32 model run in `dtype`: tensors in are cast to it (channels-last), tensors out back to float32."""
+
+    def __init__(self, model: nn.Module, dtype: torch.dtype):
+        super().__init__()
+        self.dtype = dtype
+        self.model = model.to(dtype, memory_format=torch.channels_last) if dtype != torch.float32 else model
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        if self.dtype == torch.float32:
+            return self.model(*inputs)
+        return self.model(*(x.to(self.dtype).contiguous(memory_format=torch.channels_last) for x in inputs)).float()
+
+
+def for_inference(model: nn.Module, precision: str) -> nn.Module:
+    """`model` (converted in place) in eval mode, run in the precision's dtype."""
+    return Cast(model.eval(), inference_dtype(precision)).eval()
