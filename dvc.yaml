@@ -215,8 +215,14 @@ stages:
       - pipeline/report.py
       - reference/thesis_results.json
       - pipeline/deanimate.py
+      - pipeline/proposals.py
+      - pipeline/detection.py
       - pipeline/cnn.py
+      - pipeline/cnn_inputs.py
       - pipeline/precision.py
+      - pipeline/flow.py
+      - pipeline/spynet.py
+      - pipeline/physics.py
       - pipeline/generate.py
       - metrics
       - models
@@ -225,7 +231,10 @@ stages:
       - buffer
       - generate
       - camera
-      - flow.windows
+      - flow
+      - world
+      - train.crop
+      - train.size
       - evaluate
     outs:
       - reports:

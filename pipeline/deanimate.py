@@ -39,7 +39,7 @@ class Prediction:
     colours: np.ndarray       # (N, 3) in [0, 1]
     velocity_px: np.ndarray   # (N, 2) at t+q, pixels per frame
     labels: np.ndarray        # (N,) the estimator's labels
-    cnn_labels: np.ndarray    # (N,) the CNN's own (the thesis's estimator: the same)
+    cnn_labels: np.ndarray    # (N,) the CNN's own argmax (the thesis's estimator's labels)
     balls: list[Ball]         # recovered intrinsics
     states: np.ndarray        # (steps + 1, N, 13) world states from t+q on
     timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics
@@ -102,6 +102,14 @@ class Deanimator:
         with torch.inference_mode():
             return torch.softmax(self.cnn(torch.from_numpy(x)).double(), 1).numpy()
 
+    def label(self, probs: np.ndarray, circles: np.ndarray) -> np.ndarray:
+        """The estimator's labels from the CNN's probabilities (N, labels) and the buffer circles (q, N, 3):
+        the thesis's takes the CNN's argmax; ours weighs each label by its rolling friction's likelihood
+        of the motion (window_proposals has set the replay's radii for these circles)."""
+        if self.replay is None:
+            return probs.argmax(1)
+        return (probs * friction_likelihood(circles[..., :2], self.replay)[:, self.friction_index]).argmax(1)
+
     def rollout(self, balls, positions, velocities, spins, steps: int, render_steps=(), orientations=None):
         """World states (steps + 1, N, 13) from the given state, and {step: rendered frame} for render_steps."""
         states, frames = [], {}
@@ -146,10 +154,7 @@ class Deanimator:
 
         start = time.perf_counter()
         probs = self.classify(frames, [forward[i] for i in sorted(forward)], circles)
-        cnn_labels = probs.argmax(1)
-        if self.replay is not None:  # the CNN's belief times the motion's evidence on each label's friction
-            probs = probs * friction_likelihood(circles[..., :2], self.replay)[:, self.friction_index]
-        labels = probs.argmax(1)
+        cnn_labels, labels = probs.argmax(1), self.label(probs, circles)
         timings["cnn"] = time.perf_counter() - start
 
         start = time.perf_counter()

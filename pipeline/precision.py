@@ -17,7 +17,7 @@ def inference_dtype(precision: str) -> torch.dtype:
     from pipeline.errors import ConfigError
     if precision not in PRECISIONS:
         raise ConfigError(f"evaluate.precision: {precision!r}; expected one of {', '.join(PRECISIONS)}")
-    native = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()  # not emulated
     return torch.bfloat16 if precision == "bfloat16" or (precision == "auto" and native) else torch.float32
 
 

@@ -121,7 +121,7 @@ def markdown(params: dict, res: Results) -> str:
                 cells += [f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}" if m else "—",
                           fmt(m["label_accuracy"]) if m else "—"]
                 if e == "ours":
-                    cells.append(fmt(m.get("label_accuracy_cnn")) if m else "—")
+                    cells.append(fmt(m["label_accuracy_cnn"]) if m else "—")
             cells += [f"{fmt(pub.get('time'))} ± {fmt(pub.get('time_sd'))}", fmt(pub.get("label_accuracy"))]
             rows.append(cells)
     head = ["setting", "flow"] + [h for e in estimators
@@ -196,7 +196,7 @@ def markdown(params: dict, res: Results) -> str:
                 m = res.eval(s, flow, kind, e)
                 if m:
                     rows.append([s, flow, kind, e, f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}",
-                                 fmt(m["label_accuracy"]), fmt(m.get("label_accuracy_cnn", m["label_accuracy"])),
+                                 fmt(m["label_accuracy"]), fmt(m["label_accuracy_cnn"]),
                                  fmt(pub.get("label_accuracy"))])
     out += [table(["setting", "flow", "CNN input", "estimator", "time (s)", "label acc", "CNN alone",
                    "published label acc"], rows), ""]
@@ -255,8 +255,9 @@ def worse_than_baseline(params: dict, res: Results) -> list[str]:
         lower_better = [("reconstruction MSE", ours["recon_mse"], base["recon_mse"]),
                         ("time per prediction (s)", ours["inference_s"]["mean"], base["inference_s"]["mean"])]
         for k in STEPS:
-            lower_better += [(f"position error at step {k}", ours["position_error"][k]["mean"], base["position_error"][k]["mean"]),
-                             (f"velocity error at step {k}", ours["velocity_error"][k]["mean"], base["velocity_error"][k]["mean"])]
+            for what, key in (("position", "position_error"), ("velocity", "velocity_error")):
+                if ours[key][k] and base[key][k]:  # None: no matched sphere reached that step
+                    lower_better.append((f"{what} error at step {k}", ours[key][k]["mean"], base[key][k]["mean"]))
         notes += [f"{name}: {what} {a:.4f} against {b:.4f}" for what, a, b in higher_better if a < b]
         notes += [f"{name}: {what} {a:.4f} against {b:.4f}" for what, a, b in lower_better if a > b]
     return notes

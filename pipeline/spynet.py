@@ -37,14 +37,19 @@ STD = (0.229, 0.224, 0.225)
 
 
 def backward_warp(image: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
-    """image sampled at (x + u, y + v): brings image 2 onto image 1 for flow 1 -> 2."""
+    """image sampled at (x + u, y + v): brings image 2 onto image 1 for flow 1 -> 2.
+
+    Coordinates and sampling are float32 whatever the network's dtype: in bfloat16 a pixel
+    coordinate of 64-255 would round to 0.5-1 px.
+    """
     _, _, h, w = flow.shape
+    flow = flow.float()
     ys, xs = torch.meshgrid(torch.arange(h, dtype=flow.dtype, device=flow.device),
                             torch.arange(w, dtype=flow.dtype, device=flow.device), indexing="ij")
     gx = (xs + flow[:, 0]) / max((w - 1) / 2, 1e-9) - 1  # align_corners=True: pixel i -> 2i/(W-1) - 1
     gy = (ys + flow[:, 1]) / max((h - 1) / 2, 1e-9) - 1
-    return F.grid_sample(image, torch.stack([gx, gy], dim=-1), mode="bilinear",
-                         padding_mode="border", align_corners=True)
+    return F.grid_sample(image.float(), torch.stack([gx, gy], dim=-1), mode="bilinear",
+                         padding_mode="border", align_corners=True).to(image.dtype)
 
 
 class Basic(nn.Module):

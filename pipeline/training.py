@@ -79,7 +79,7 @@ def dihedral(x: torch.Tensor, element: int, flows: list[tuple[int, int]]) -> tor
 
 
 def train_classifier(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarray, num_labels: int,
-                     tr: dict, seed: int, live=None, progress: bool = True, flows: list[tuple[int, int]] = ()) -> nn.Module:
+                     tr: dict, seed: int, *, flows: list[tuple[int, int]], live=None, progress: bool = True) -> nn.Module:
     """The thesis's regime: cross-entropy, SGD with momentum and weight decay, polynomial decay; with
     `tr["augment"]`, each batch in a random one of the square's symmetries (`flows`: the flow channels)."""
     from tqdm import tqdm

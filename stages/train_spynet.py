@@ -27,6 +27,7 @@ def main() -> None:
     params = load_params(args.params)
     sp = params["flow"]["spynet"]
     torch.set_num_threads(int(params["parallel"]["n_jobs"]))
+    torch.manual_seed(int(params["seed"]))  # the initial weights too: the same params give the same SpyNet
     model = SpyNet(levels=int(sp["levels"]))
     if sp.get("weights"):
         load_weights(model, sp["weights"])

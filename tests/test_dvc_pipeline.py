@@ -58,8 +58,8 @@ def test_flow_proposals_models_metrics(repo):
             assert (repo / "models" / setting / flow / "buffer_flow" / "model.pt").is_file()
             for estimator in ("ours", "thesis"):
                 m = json.loads((repo / "metrics" / setting / flow / "buffer_flow" / f"{estimator}.json").read_text())
-                assert set(m) >= {"detection", "label_accuracy", "recon_mse", "position_error", "velocity_error",
-                                  "inference_s", "flow_epe", "reference"}
+                assert set(m) >= {"detection", "label_accuracy", "label_accuracy_cnn", "recon_mse", "position_error",
+                                  "velocity_error", "inference_s", "flow_epe", "reference"}
                 assert set(m["position_error"]) == {"1", "5", "10", "20"}
                 assert set(m["inference_s"]["breakdown"]) == {"flow", "detection", "cnn", "physics"}
     for kind in SMOKE["grid"]["ablation"]["inputs"] + SMOKE["grid"]["variants"]["inputs"]:
@@ -70,7 +70,7 @@ def test_flow_proposals_models_metrics(repo):
 def test_report(repo):
     text = (repo / "reports" / "README.md").read_text()
     for heading in ("Table 5.1", "Table 5.2", "Table 5.3", "Tables 5.4 and 5.5", "Table 5.6", "end-point error",
-                    "Still worse than the thesis"):
+                    "Still worse than the thesis", "Where our estimator trails the thesis's estimator"):
         assert heading in text
     for name in ("position_error.png", "velocity_error.png", "qualitative.png", "rollout_mass.gif"):
         assert (repo / "reports" / "figures" / name).stat().st_size > 1000
@@ -78,6 +78,12 @@ def test_report(repo):
 
 def test_second_repro_runs_nothing(repo):
     assert "Running stage" not in dvc("repro", cwd=repo)
+
+
+def test_retrained_spynet_is_the_same_spynet(repo):
+    """Seeded from params alone, initial weights included: a forced rerun changes no output, so nothing after it reruns."""
+    dvc("repro", "--force", "--single-item", "train_spynet", cwd=repo)
+    assert json.loads(dvc("status", "--json", cwd=repo)) == {}
 
 
 def test_changing_lr_touches_only_train_evaluate_report(repo):
