@@ -6,7 +6,7 @@ reconstruction MSE of the recovered state rendered at t+q (eq. 4.20). Every
 estimator (ours, the thesis's) is scored on the same windows in one pass. Reference
 rollouts isolate the error sources: from the exact true state (the physics round
 trip), from the true linear state with the rolling spin, and from the true state
-with the CNN's labels.
+with the estimator's labels (`gt_state_cnn_labels`: for ours, the CNN weighed by the motion).
 """
 
 from __future__ import annotations

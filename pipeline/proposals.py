@@ -25,6 +25,8 @@ Rows: one per proposal per buffer frame (schema in PROPOSAL_COLUMNS / README).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from pipeline.detection import detect, detect_thesis
@@ -87,6 +89,27 @@ def mean_colour(rgb: np.ndarray, circles: np.ndarray) -> np.ndarray:
     return out
 
 
+class Motion(NamedTuple):
+    """What the last three buffer centres say, per sphere: the one reading our velocity and our labels share."""
+    second: np.ndarray   # (N, 2) second difference c3 - 2 c2 + c1
+    central: np.ndarray  # (N, 2) central difference (c3 - c1) / 2: the velocity at t+q-1
+    size: np.ndarray     # (N, 1) the second difference's largest component
+    speed: np.ndarray    # (N,) |central|
+    along: np.ndarray    # (N, 2) the direction of motion
+    seen: np.ndarray     # (N,) deceleration along the motion
+
+
+def buffer_motion(centres: np.ndarray) -> Motion:
+    """centres (q >= 3, N, 2) -> Motion of the last three."""
+    c1, c2, c3 = centres[-3], centres[-2], centres[-1]
+    second = c3 - 2 * c2 + c1
+    central = (c3 - c1) / 2
+    speed = np.linalg.norm(central, axis=1)
+    along = central / np.maximum(speed, 1e-12)[:, None]
+    return Motion(second, central, np.abs(second).max(axis=1, keepdims=True), speed, along,
+                  -(second * along).sum(axis=1))
+
+
 def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     """Velocity at the last buffer frame from centres (q, N, 2); q >= 2.
 
@@ -98,25 +121,18 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     last = centres[-1] - centres[-2]
     if len(centres) < 3:
         return last
-    c1, c2, c3 = centres[-3], centres[-2], centres[-1]
-    second = c3 - 2 * c2 + c1
-    size = np.abs(second).max(axis=1, keepdims=True)
-    central = (c3 - c1) / 2
-    quadratic = central + second
+    m = buffer_motion(centres)
     collision = COLLISION if replay is None else replay.sliding
-    v = np.where(size <= SMOOTH, central, np.where(size <= collision, quadratic, last))
+    v = np.where(m.size <= SMOOTH, m.central, np.where(m.size <= collision, m.central + m.second, last))
     if replay is not None:  # rolling: the world's rolling decelerations, one of which acts
         decel = replay.rolling_decelerations()  # (N, K) px / frame^2
-        rolling = size[:, 0] <= (decel.max(axis=1) + replay.sliding) / 2
-        speed = np.linalg.norm(central, axis=1)
-        along = central / np.maximum(speed, 1e-12)[:, None]
-        seen = -(second * along).sum(axis=1)  # deceleration along the motion
-        a = decel[np.arange(len(decel)), np.abs(decel - seen[:, None]).argmin(axis=1)]
-        v[rolling] = (np.maximum(speed - a, 0.0)[:, None] * along)[rolling]
-    collided = size[:, 0] > collision
+        rolling = replay.rolling(m.size[:, 0], decel)
+        a = decel[np.arange(len(decel)), np.abs(decel - m.seen[:, None]).argmin(axis=1)]
+        v[rolling] = (np.maximum(m.speed - a, 0.0)[:, None] * m.along)[rolling]
+    collided = m.size[:, 0] > collision
     if replay is not None and collided.any():
         v_sim, c_sim = replay(centres)
-        agree = collided & (np.abs(c_sim - c3).sum(axis=1) <= REPLAY_AGREEMENT)
+        agree = collided & (np.abs(c_sim - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
         v[agree] = v_sim[agree]
     return v
 
@@ -135,15 +151,13 @@ def friction_likelihood(centres: np.ndarray, replay: "Replay") -> np.ndarray:
     out = np.ones((n, k))
     if len(centres) < 3 or n == 0:
         return out
-    c1, c2, c3 = centres[-3], centres[-2], centres[-1]
-    second, central = c3 - 2 * c2 + c1, (c3 - c1) / 2
-    size, speed = np.abs(second).max(axis=1), np.linalg.norm(central, axis=1)
+    m = buffer_motion(centres)
+    size = m.size[:, 0]
     decel = replay.rolling_decelerations()  # (N, K)
-    seen = -(second * central).sum(axis=1) / np.maximum(speed, 1e-12)
-    rolling = size <= (decel.max(axis=1) + replay.sliding) / 2
-    gauss = np.exp(-0.5 * ((seen[:, None] - decel) / ACCEL_SD) ** 2)
+    rolling = replay.rolling(size, decel)
+    gauss = np.exp(-0.5 * ((m.seen[:, None] - decel) / ACCEL_SD) ** 2)
     out[rolling] = ((1 - OUTLIER) * gauss + OUTLIER)[rolling]
-    rest = (speed < REST_SPEED) & (size < REST_SPEED)
+    rest = (m.speed < REST_SPEED) & (size < REST_SPEED)
     out[rest] = ((1 - OUTLIER) * decel / decel.max(axis=1, keepdims=True) + OUTLIER)[rest]
     return out
 
@@ -171,6 +185,11 @@ class Replay:
         """(N, K): a solid sphere rolling against rolling friction c decelerates by (5/7) c g / r."""
         radii = self.camera.sphere_radius_m(self.radii_px)
         return 5.0 / 7.0 * self.rolling_frictions[None, :] * float(self.world["gravity"]) / radii[:, None] * self.px
+
+    def rolling(self, size: np.ndarray, decel: np.ndarray) -> np.ndarray:
+        """(N,) whether a second difference of this size (N,) is rolling, not sliding: nearer to the
+        largest rolling deceleration (N, K) than to the sliding one."""
+        return size <= (decel.max(axis=1) + self.sliding) / 2
 
     def __call__(self, centres: np.ndarray):
         from pipeline.physics import Ball, World, rolling_spin
