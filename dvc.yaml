@@ -150,6 +150,7 @@ stages:
       - stages/evaluate.py
       - pipeline/evaluation.py
       - pipeline/deanimate.py
+      - pipeline/evidence.py
       - pipeline/proposals.py
       - pipeline/detection.py
       - pipeline/physics.py
@@ -215,6 +216,7 @@ stages:
       - pipeline/report.py
       - reference/thesis_results.json
       - pipeline/deanimate.py
+      - pipeline/evidence.py
       - pipeline/proposals.py
       - pipeline/detection.py
       - pipeline/cnn.py

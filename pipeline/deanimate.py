@@ -6,8 +6,9 @@ picks the perception: `ours` (our detector, sub-pixel centres in every buffer
 frame, our velocity) or `thesis` (SimpleBlobDetector, flow backtracking at the
 centre pixel, velocity from the flow at the centre pixel). Both put the spin of
 rolling without slipping on every sphere and share the CNN. The thesis takes the
-CNN's label; ours weighs the CNN's probabilities by how well each label's rolling
-friction explains the motion of the sphere's centres (`friction_likelihood`).
+CNN's label; ours weighs the CNN's probabilities by how well each label's intrinsics
+(rolling friction, radius, colour) explain the motion, size and colour it measured
+(`pipeline.evidence`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from pipeline.cnn_inputs import proposal_input
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import for_inference
-from pipeline.proposals import Replay, friction_likelihood, window_proposals
+from pipeline.evidence import label_evidence
+from pipeline.proposals import Replay, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
 
@@ -75,9 +77,6 @@ class Deanimator:
         self.world = params["world"]
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
                        if estimator == "ours" else None)  # the physics our velocity and labels know
-        if self.replay is not None:  # label -> its rolling friction's column in friction_likelihood
-            self.friction_index = np.searchsorted(self.replay.rolling_frictions,
-                                                  [row["rolling_friction"] for row in meta["labels"]])
 
     def balls(self, labels: np.ndarray, radii_m: np.ndarray, colours: np.ndarray) -> list[Ball]:
         table = self.meta["labels"]
@@ -102,13 +101,13 @@ class Deanimator:
         with torch.inference_mode():
             return torch.softmax(self.cnn(torch.from_numpy(x)).double(), 1).numpy()
 
-    def label(self, probs: np.ndarray, circles: np.ndarray) -> np.ndarray:
-        """The estimator's labels from the CNN's probabilities (N, labels) and the buffer circles (q, N, 3):
-        the thesis's takes the CNN's argmax; ours weighs each label by its rolling friction's likelihood
-        of the motion (window_proposals has set the replay's radii for these circles)."""
+    def label(self, probs: np.ndarray, circles: np.ndarray, colours: np.ndarray) -> np.ndarray:
+        """The estimator's labels from the CNN's probabilities (N, labels), the buffer circles (q, N, 3) and
+        the colours (N, 3): the thesis's takes the CNN's argmax; ours weighs each label by how well its
+        intrinsics explain the motion, the size and the colour (pipeline.evidence)."""
         if self.replay is None:
             return probs.argmax(1)
-        return (probs * friction_likelihood(circles[..., :2], self.replay)[:, self.friction_index]).argmax(1)
+        return (probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera)).argmax(1)
 
     def rollout(self, balls, positions, velocities, spins, steps: int, render_steps=(), orientations=None):
         """World states (steps + 1, N, 13) from the given state, and {step: rendered frame} for render_steps."""
@@ -154,7 +153,7 @@ class Deanimator:
 
         start = time.perf_counter()
         probs = self.classify(frames, [forward[i] for i in sorted(forward)], circles)
-        cnn_labels, labels = probs.argmax(1), self.label(probs, circles)
+        cnn_labels, labels = probs.argmax(1), self.label(probs, circles, colours)
         timings["cnn"] = time.perf_counter() - start
 
         start = time.perf_counter()

@@ -6,7 +6,8 @@ reconstruction MSE of the recovered state rendered at t+q (eq. 4.20). Every
 estimator (ours, the thesis's) is scored on the same windows in one pass. Reference
 rollouts isolate the error sources: from the exact true state (the physics round
 trip), from the true linear state with the rolling spin, and from the true state
-with the estimator's labels (`gt_state_cnn_labels`: for ours, the CNN weighed by the motion).
+with the estimator's labels (`gt_state_cnn_labels`: for ours, the CNN weighed by the motion,
+the size and the colour).
 """
 
 from __future__ import annotations

@@ -50,10 +50,6 @@ PROPOSAL_COLUMNS = {
 SMOOTH = 0.25     # rolling deceleration is ~0.02 px/frame^2; centre noise gives ~0.1
 COLLISION = 3.0   # sliding friction decelerates by at most mu_l g (~1.4 px/frame^2 at 256 px/m)
 REPLAY_AGREEMENT = 1.5  # pixels (L1) between the replayed and the seen centre at t+q
-# The motion's evidence on rolling friction (friction_likelihood).
-ACCEL_SD = 0.1     # px/frame^2: a second difference of centres good to ~0.04 px
-OUTLIER = 0.05     # share of buffers that defy the rolling law (a graze, a slip, a sphere pinned at rest)
-REST_SPEED = 0.1   # px/frame: below it a sphere has come to rest
 
 
 def sample_bilinear(field: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -90,7 +86,8 @@ def mean_colour(rgb: np.ndarray, circles: np.ndarray) -> np.ndarray:
 
 
 class Motion(NamedTuple):
-    """What the last three buffer centres say, per sphere: the one reading our velocity and our labels share."""
+    """What the last three buffer centres say, per sphere: the one reading our velocity and our labels
+    (pipeline.evidence) share."""
     second: np.ndarray   # (N, 2) second difference c3 - 2 c2 + c1
     central: np.ndarray  # (N, 2) central difference (c3 - c1) / 2: the velocity at t+q-1
     size: np.ndarray     # (N, 1) the second difference's largest component
@@ -137,31 +134,6 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     return v
 
 
-def friction_likelihood(centres: np.ndarray, replay: "Replay") -> np.ndarray:
-    """(N, K): how well each of `replay.rolling_frictions` explains the buffer's motion (centres (q, N, 2)).
-
-    A rolling sphere decelerates by a_k = (5/7) c_k g / r: its deceleration along the
-    motion, seen with noise ACCEL_SD, is Gaussian about a_k (with an OUTLIER floor). A
-    sphere at rest has stopped, which a friction does at a rate proportional to a_k (the
-    chance of a start speed below a_k t), so rest weighs each friction by a_k (with the same
-    floor: no evidence outweighs a CNN surer than 1 - OUTLIER). A sliding or colliding
-    sphere, or a buffer shorter than three frames, says nothing (all ones).
-    """
-    n, k = centres.shape[1], len(replay.rolling_frictions)
-    out = np.ones((n, k))
-    if len(centres) < 3 or n == 0:
-        return out
-    m = buffer_motion(centres)
-    size = m.size[:, 0]
-    decel = replay.rolling_decelerations()  # (N, K)
-    rolling = replay.rolling(size, decel)
-    gauss = np.exp(-0.5 * ((m.seen[:, None] - decel) / ACCEL_SD) ** 2)
-    out[rolling] = ((1 - OUTLIER) * gauss + OUTLIER)[rolling]
-    rest = (m.speed < REST_SPEED) & (size < REST_SPEED)
-    out[rest] = ((1 - OUTLIER) * decel / decel.max(axis=1, keepdims=True) + OUTLIER)[rest]
-    return out
-
-
 class Replay:
     """What our velocity knows of the world's physics (set `radii_px` per window).
 
@@ -181,9 +153,10 @@ class Replay:
         self.sliding = float(world["lateral_friction"]) * float(world["gravity"]) * self.px  # mu_l g
         self.radii_px = np.zeros(0)
 
-    def rolling_decelerations(self) -> np.ndarray:
-        """(N, K): a solid sphere rolling against rolling friction c decelerates by (5/7) c g / r."""
-        radii = self.camera.sphere_radius_m(self.radii_px)
+    def rolling_decelerations(self, radii_px: np.ndarray | None = None) -> np.ndarray:
+        """(N, K): a solid sphere rolling against rolling friction c decelerates by (5/7) c g / r
+        (radii in pixels, default the window's `radii_px`)."""
+        radii = self.camera.sphere_radius_m(self.radii_px if radii_px is None else radii_px)
         return 5.0 / 7.0 * self.rolling_frictions[None, :] * float(self.world["gravity"]) / radii[:, None] * self.px
 
     def rolling(self, size: np.ndarray, decel: np.ndarray) -> np.ndarray:

@@ -126,8 +126,8 @@ def markdown(params: dict, res: Results) -> str:
             rows.append(cells)
     head = ["setting", "flow"] + [h for e in estimators
                                   for h in (f"time (s) {e}", f"label acc {e}", *(["CNN alone"] if e == "ours" else []))]
-    out += ["`label acc ours` weighs the CNN's probabilities by how well each label's rolling friction explains "
-            "the motion of the sphere's buffer centres; `CNN alone` is the CNN's own label on the same proposals; "
+    out += ["`label acc ours` weighs the CNN's probabilities by how well each label's rolling friction, radius and "
+            "colour explain the motion of the sphere's buffer centres, its circle and its colour; `CNN alone` is the CNN's own label on the same proposals; "
             "the thesis's estimator takes the CNN's label.", "",
             table(head + ["published time", "published label acc"], rows), ""]
 

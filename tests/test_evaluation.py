@@ -79,7 +79,7 @@ def test_deanimation_of_rendered_frames(sims, tmp_path, estimator):
     d = Deanimator(model, meta, params, cam, info["fps"], "farneback", estimator)
     pred = d.predict([frames[11], frames[12], frames[13]], 5)
     assert pred.states.shape[0] == 6 and set(pred.timings) == {"flow", "detection", "cnn", "physics"}
-    if estimator == "thesis":  # the CNN's label as it is; ours weighs it by the motion (mass: one friction, no change)
+    if estimator == "thesis":  # the CNN's label as it is; ours weighs it by the evidence
         np.testing.assert_array_equal(pred.labels, pred.cnn_labels)
     true = cam.project(states[:, 13:19, :3])
     errors = []
@@ -92,22 +92,23 @@ def test_deanimation_of_rendered_frames(sims, tmp_path, estimator):
     assert recon.shape == frames[13].shape
 
 
-def test_our_labels_weigh_the_cnn_by_the_motion_in_mass_friction():
-    """Labels 3k + i (k: rolling friction, i: radius); the CNN is sure of the radius, torn on the friction."""
+def test_our_labels_weigh_the_cnn_by_the_motion_and_the_size_in_mass_friction():
+    """Labels 3k + i (k: rolling friction, i: radius); the CNN is torn on the friction and, for the
+    second sphere, leans to the wrong radius."""
     params = composed()
     cam = Camera.from_params(params["camera"], params["world"])
     labels = label_table("mass_friction", params["world"])
     meta = {"kind": "buffer_flow", "crop": 128, "size": 48, "labels": labels}
     ours, thesis = (Deanimator(build_model(13, 6), meta, params, cam, 30, "farneback", e) for e in ("ours", "thesis"))
     r_px = float(cam.sphere_radius_px(0.07, 0.07))
-    ours.replay.radii_px = np.full(2, r_px)
-    high = ours.replay.rolling_decelerations()[0, 1]
+    high = ours.replay.rolling_decelerations(np.array([r_px]))[0, 1]
     t = np.arange(3.0)[:, None]
     rolling_high = 60 + 6 * np.array([1.0, 0.0]) * t - 0.5 * high * np.array([1.0, 0.0]) * t**2
     rolling_low = 150 + 6 * np.array([0.0, 1.0]) * t
     circles = np.concatenate([np.stack([rolling_high, rolling_low], axis=1), np.full((3, 2, 1), r_px)], axis=-1)
+    colours = np.tile(0.8 * np.array(labels[0]["color"]), (2, 1))  # the setting's one colour, shaded
     probs = np.zeros((2, 6))
-    probs[0, [1, 4]] = [0.6, 0.4]   # radius 0.07 sure, friction wrong way round
-    probs[1, [1, 4]] = [0.4, 0.6]
-    np.testing.assert_array_equal(thesis.label(probs, circles), [1, 4])
-    np.testing.assert_array_equal(ours.label(probs, circles), [4, 1])  # the motion says high, then low
+    probs[0, [1, 4]] = [0.6, 0.4]             # radius 0.07 sure, friction wrong way round
+    probs[1, [0, 1, 4]] = [0.55, 0.2, 0.25]   # and a radius of 0.04 more likely than the 0.07 measured
+    np.testing.assert_array_equal(thesis.label(probs, circles, colours), [1, 0])
+    np.testing.assert_array_equal(ours.label(probs, circles, colours), [4, 1])  # high, then low and the size seen

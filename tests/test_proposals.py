@@ -46,32 +46,6 @@ def test_our_velocity_picks_the_rolling_deceleration_that_acts():
         np.testing.assert_allclose(our_velocity(centres, replay), want, atol=0.05)
 
 
-def test_friction_likelihood_reads_rolling_rest_and_collision():
-    from pipeline.camera import Camera
-    from pipeline.config import load_params
-    from pipeline.proposals import OUTLIER, Replay, friction_likelihood
-
-    params = load_params("params.yaml")
-    camera = Camera.from_params(params["camera"], params["world"])
-    replay = Replay(camera, params["world"], 30)  # rolling frictions 0.0001 and 0.01
-    replay.radii_px = np.full(4, float(camera.sphere_radius_px(0.07, 0.07)))
-    high = replay.rolling_decelerations()[0, 1]  # ~0.285 px/frame^2
-    t = np.arange(3.0)[:, None]
-    along = np.array([0.6, 0.8])
-    centres = np.stack([
-        50 + 5 * along * t - 0.5 * high * along * t**2,  # rolling against the high friction
-        50 + 5 * along * t,                               # rolling freely
-        np.full((3, 2), 80.0) + 0 * t,                    # at rest
-        np.array([[0.0, 0.0], [6.0, 0.0], [0.0, 0.0]]),   # bounced back: a collision says nothing
-    ], axis=1)
-    like = friction_likelihood(centres, replay)
-    assert like.shape == (4, 2)
-    assert like[0, 1] > 10 * like[0, 0] and like[1, 0] > 10 * like[1, 1]
-    assert 10 < like[2, 1] / like[2, 0] <= 1 / OUTLIER  # rest: the high friction, no surer than 1 / OUTLIER
-    np.testing.assert_array_equal(like[3], [1.0, 1.0])
-    np.testing.assert_array_equal(friction_likelihood(centres[1:], replay), np.ones((4, 2)))  # two frames: no evidence
-
-
 def test_mean_colour_inside_the_circle():
     img = np.full((40, 40, 3), 255, np.uint8)
     yy, xx = np.mgrid[:40, :40]

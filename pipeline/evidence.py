@@ -1,0 +1,104 @@
+"""What a sphere's measurements say about its label: the evidence our estimator weighs the CNN by.
+
+The label table ties each label to intrinsics (radius, colour, rolling friction). Each
+function here returns (N, K) likelihoods of what was measured under K hypotheses, and our
+label is the argmax of the CNN's probability times the motion's, the size's and the colour's
+likelihood (`label_evidence`). A measurement that every label explains alike (the radius
+in `friction`, the colour wherever the setting fixes it) changes nothing. Each likelihood
+has a floor, so no single measurement outweighs the CNN without limit (a detection merged
+with a neighbour, a graze the motion model does not know).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pipeline.proposals import SMOOTH, buffer_motion
+
+# The motion (friction_likelihood): second differences of the buffer centres, px/frame^2.
+ACCEL_SD = 0.1       # the noise of a second difference of centres good to ~0.04 px
+SLIPPING = 0.1       # share of buffers with a slipping sphere (after the start or a collision)
+OTHER = 0.05         # share the motion model does not explain (a collision, a graze)
+OTHER_RANGE = 20.0   # px/frame^2: the spread of a collision's second difference, in each component
+REST_SPEED = 0.1     # px/frame: below it a sphere has come to rest
+REST_FLOOR = 0.05    # rest weighs the frictions, but no surer than 1 / REST_FLOOR
+# Size and colour (appearance_likelihood).
+RADIUS_SD = 0.5      # px: circle fits are good to ~0.05 px; sizes of one set differ by >= 5 px
+CHROMA_SD = 0.02     # of r, g, b / (r + g + b): shading scales a flat colour's brightness, not its chromaticity
+APPEARANCE_FLOOR = 0.01
+
+_erf = np.frompyfunc(math.erf, 1, 1)
+
+
+def _pdf(x, mean, sd: float) -> np.ndarray:
+    return np.exp(-0.5 * ((x - mean) / sd) ** 2) / (sd * math.sqrt(2 * math.pi))
+
+
+def _cdf(z) -> np.ndarray:
+    return 0.5 * (1 + _erf(np.asarray(z, dtype=float) / math.sqrt(2)).astype(float))
+
+
+def friction_likelihood(circles: np.ndarray, replay) -> np.ndarray:
+    """(N, K): how well each of `replay.rolling_frictions` explains the motion of the buffer circles (q, N, 3).
+
+    The second difference of the last three centres, along the first displacement d1 (s, a
+    deceleration) and across it (p), under a mixture of what a sphere does in three frames:
+    - rolls, decelerating by e_k = min(a_k, |d1|), where a_k = (5/7) c_k g / r (a sphere slower
+      than a_k stops inside the buffer): s ~ N(e_k, ACCEL_SD);
+    - slips (the share SLIPPING): slides at mu_l g throughout, or slides into rolling inside
+      the buffer, which puts s anywhere between e_k and mu_l g (uniform);
+    - something else (the share OTHER): s and p anywhere in +-OTHER_RANGE.
+    Rolling and slipping keep to a line: p ~ N(0, ACCEL_SD). A sphere at rest has stopped,
+    which a friction does at a rate proportional to a_k, so rest also weighs each friction by
+    a_k (floored by REST_FLOOR). A buffer shorter than three frames says nothing (all ones).
+    """
+    n, k = circles.shape[1], len(replay.rolling_frictions)
+    if circles.shape[0] < 3 or n == 0:
+        return np.ones((n, k))
+    m = buffer_motion(circles[..., :2])
+    first = circles[-2, :, :2] - circles[-3, :, :2]  # the motion the deceleration acts against
+    d1 = np.linalg.norm(first, axis=1)[:, None]
+    u = first / np.maximum(d1, 1e-12)
+    s = -(m.second * u).sum(axis=1)[:, None]  # (N, 1) deceleration along the motion
+    p = (m.second[:, 0] * u[:, 1] - m.second[:, 1] * u[:, 0])[:, None]  # and across it
+    a = replay.rolling_decelerations(circles[-1, :, 2])  # (N, K)
+    e = np.minimum(a, d1)
+    slide, sd = replay.sliding, ACCEL_SD
+    into_rolling = (_cdf((s - e) / sd) - _cdf((s - slide) / sd)) / np.maximum(slide - e, sd)
+    sliding = _pdf(s, slide, sd)
+    line = _pdf(p, 0.0, sd)
+    like = (((1 - SLIPPING - OTHER) * _pdf(s, e, sd) + SLIPPING * (into_rolling + sliding) / 2) * line
+            + OTHER / (2 * OTHER_RANGE) ** 2)
+    rest = (m.speed < REST_SPEED) & (m.size[:, 0] <= SMOOTH)  # slow, and not struck
+    like[rest] *= ((1 - REST_FLOOR) * a / a.max(axis=1, keepdims=True) + REST_FLOOR)[rest]
+    return like
+
+
+def appearance_likelihood(circles: np.ndarray, colours: np.ndarray, labels: list[dict], camera) -> np.ndarray:
+    """(N, labels): how well each label's radius and colour explain each proposal's circle at t+q
+    (circles (q, N, 3)) and mean colour (N, 3) in [0, 1].
+
+    The radius is the label's sphere on the floor seen by the camera (Gaussian, RADIUS_SD); the
+    colour is compared by chromaticity (Gaussian, CHROMA_SD each component), which the shading
+    of a matte sphere under a white light keeps. Each is floored by APPEARANCE_FLOOR.
+    """
+    radius = np.array([float(row["radius"]) for row in labels])
+    want_px = camera.sphere_radius_px(radius)  # (K,)
+    size = np.exp(-0.5 * ((circles[-1, :, 2:3] - want_px[None, :]) / RADIUS_SD) ** 2)
+    palette = np.array([row["color"] for row in labels], dtype=float)
+    total = colours.sum(axis=1, keepdims=True)
+    seen = colours / np.maximum(total, 1e-12)
+    want = palette / palette.sum(axis=1, keepdims=True)
+    colour = np.exp(-0.5 * (((seen[:, None, :] - want[None, :, :]) / CHROMA_SD) ** 2).sum(axis=2))
+    colour[total[:, 0] <= 0] = 1.0  # nothing inside the circle to measure
+    floor = lambda x: (1 - APPEARANCE_FLOOR) * x + APPEARANCE_FLOOR  # noqa: E731
+    return floor(size) * floor(colour)
+
+
+def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera) -> np.ndarray:
+    """(N, labels): the motion's, the size's and the colour's likelihood of each label."""
+    frictions = replay.rolling_frictions
+    column = np.searchsorted(frictions, [float(row["rolling_friction"]) for row in labels])
+    return friction_likelihood(circles, replay)[:, column] * appearance_likelihood(circles, colours, labels, camera)
