@@ -22,6 +22,7 @@ ACCEL_SD = 0.1       # the noise of a second difference of centres good to ~0.04
 SLIPPING = 0.1       # share of buffers with a slipping sphere (after the start or a collision)
 OTHER = 0.05         # share the motion model does not explain (a collision, a graze)
 OTHER_RANGE = 20.0   # px/frame^2: the spread of a collision's second difference, in each component
+MOTION_FLOOR = 0.05  # the motion outweighs the CNN by at most 1 / MOTION_FLOOR (a rare slip, a bad centre)
 REST_SPEED = 0.1     # px/frame: below it a sphere has come to rest
 REST_FLOOR = 0.05    # rest weighs the frictions, but no surer than 1 / REST_FLOOR
 # Size and colour (appearance_likelihood).
@@ -50,29 +51,35 @@ def friction_likelihood(circles: np.ndarray, replay) -> np.ndarray:
     - slips (the share SLIPPING): slides at mu_l g throughout, or slides into rolling inside
       the buffer, which puts s anywhere between e_k and mu_l g (uniform);
     - something else (the share OTHER): s and p anywhere in +-OTHER_RANGE.
-    Rolling and slipping keep to a line: p ~ N(0, ACCEL_SD). A sphere at rest has stopped,
-    which a friction does at a rate proportional to a_k, so rest also weighs each friction by
-    a_k (floored by REST_FLOOR). A buffer shorter than three frames says nothing (all ones).
+    Rolling and slipping keep to a line: p ~ N(0, ACCEL_SD). Each row is scaled to a maximum of
+    one and floored by MOTION_FLOOR. A sphere at rest has stopped, which a friction does at a
+    rate proportional to a_k, so rest also weighs each friction by a_k (floored by REST_FLOOR).
+    A buffer shorter than three frames says nothing (all ones).
     """
     n, k = circles.shape[1], len(replay.rolling_frictions)
     if circles.shape[0] < 3 or n == 0:
         return np.ones((n, k))
     m = buffer_motion(circles[..., :2])
-    first = circles[-2, :, :2] - circles[-3, :, :2]  # the motion the deceleration acts against
+    # Read against the first displacement, the motion the deceleration acts on: the central
+    # difference's direction is lost when a sphere bounces straight back.
+    first = circles[-2, :, :2] - circles[-3, :, :2]
     d1 = np.linalg.norm(first, axis=1)[:, None]
-    u = first / np.maximum(d1, 1e-12)
+    u = np.where(d1 > 1e-9, first / np.maximum(d1, 1e-12), m.along)
     s = -(m.second * u).sum(axis=1)[:, None]  # (N, 1) deceleration along the motion
     p = (m.second[:, 0] * u[:, 1] - m.second[:, 1] * u[:, 0])[:, None]  # and across it
     a = replay.rolling_decelerations(circles[-1, :, 2])  # (N, K)
     e = np.minimum(a, d1)
     slide, sd = replay.sliding, ACCEL_SD
-    into_rolling = (_cdf((s - e) / sd) - _cdf((s - slide) / sd)) / np.maximum(slide - e, sd)
+    lo, hi = np.minimum(e, slide), np.maximum(e, slide)
+    into_rolling = (_cdf((s - lo) / sd) - _cdf((s - hi) / sd)) / np.maximum(hi - lo, sd)
     sliding = _pdf(s, slide, sd)
     line = _pdf(p, 0.0, sd)
     like = (((1 - SLIPPING - OTHER) * _pdf(s, e, sd) + SLIPPING * (into_rolling + sliding) / 2) * line
             + OTHER / (2 * OTHER_RANGE) ** 2)
+    like = (1 - MOTION_FLOOR) * like / like.max(axis=1, keepdims=True) + MOTION_FLOOR
     rest = (m.speed < REST_SPEED) & (m.size[:, 0] <= SMOOTH)  # slow, and not struck
-    like[rest] *= ((1 - REST_FLOOR) * a / a.max(axis=1, keepdims=True) + REST_FLOOR)[rest]
+    top = np.maximum(a.max(axis=1, keepdims=True), 1e-300)  # frictionless worlds: every a_k is 0
+    like[rest] *= ((1 - REST_FLOOR) * a / top + REST_FLOOR)[rest]
     return like
 
 
@@ -99,6 +106,6 @@ def appearance_likelihood(circles: np.ndarray, colours: np.ndarray, labels: list
 
 def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera) -> np.ndarray:
     """(N, labels): the motion's, the size's and the colour's likelihood of each label."""
-    frictions = replay.rolling_frictions
-    column = np.searchsorted(frictions, [float(row["rolling_friction"]) for row in labels])
+    index = {float(f): j for j, f in enumerate(replay.rolling_frictions)}
+    column = [index[float(row["rolling_friction"])] for row in labels]  # KeyError: a friction the replay lacks
     return friction_likelihood(circles, replay)[:, column] * appearance_likelihood(circles, colours, labels, camera)

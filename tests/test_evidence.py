@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from pipeline.camera import Camera
-from pipeline.evidence import APPEARANCE_FLOOR, REST_FLOOR, appearance_likelihood, friction_likelihood
+from pipeline.evidence import (APPEARANCE_FLOOR, MOTION_FLOOR, REST_FLOOR, appearance_likelihood,
+                               friction_likelihood, label_evidence)
 from pipeline.proposals import Replay
 from pipeline.scene import label_table
 from tests.conftest import composed
@@ -35,22 +36,27 @@ def test_the_motion_reads_rolling_stopping_rest_and_collision(world):
         50 + 5 * along * t,                                 # rolling freely
         np.full((3, 2), 80.0) + 0 * t,                      # at rest
         [[0.0, 0.0], [6.0, 0.0], [0.0, 0.0]],               # bounced back: a collision
-        120 + along * np.array([[0.0], [0.1], [0.1]]),      # stopped inside the buffer (0.1 < high)
+        120 + along * np.array([[0.0], [0.05], [0.05]]),    # stopped inside the buffer (0.05 < both)
         50 + 8 * along * t - 0.5 * 0.7 * along * t**2,      # slipping into rolling (between high and slide)
         50 + 8 * along * t - 0.5 * slide * along * t**2,    # sliding
         50 + 5 * along * t + np.array([[0, 0], [0, 0], [0.6, -0.45]]),  # turned aside: no rolling or sliding line
+        50 + 5 * along * t + np.array([[0, 0], [0, 0], [0.12, 0.16]]),  # sped up by 0.2: noise, or a nudge
     ], axis=1), r_px)
     like = friction_likelihood(circles, replay)
     ratio = like[:, 1] / like[:, 0]  # high against low friction
-    assert like.shape == (8, 2)
-    assert ratio[0] > 20 and ratio[1] < 1 / 20
-    assert 10 < ratio[2] <= 1 / REST_FLOOR       # rest: the high friction, no surer than 1 / REST_FLOOR
+    rest = (1 - REST_FLOOR) + REST_FLOOR, (1 - REST_FLOOR) * low / high + REST_FLOOR  # high, low
+    assert like.shape == (9, 2)
+    assert 10 < ratio[0] <= 1 / MOTION_FLOOR and 10 < 1 / ratio[1] <= 1 / MOTION_FLOOR  # clear, and bounded
+    np.testing.assert_allclose(ratio[2], rest[0] / rest[1])  # rest: the high friction; the motion is alike
     np.testing.assert_allclose(ratio[3], 1.0)    # a collision says nothing
-    assert ratio[4] > 1                          # stopping is no sign of the low friction's free rolling
+    # The high friction stops a sphere this slow inside the buffer: its lack of deceleration after the stop
+    # is no sign of the low friction's free rolling (read as rolling at a_k, the motion would say low by ~14:1).
+    assert rest[0] / rest[1] <= ratio[4] < 1.5 * rest[0] / rest[1]
     assert 1.1 < ratio[5] < 3                    # a slide into rolling: the high friction's range is shorter
     np.testing.assert_allclose(ratio[6], 1.0, atol=0.2)  # pure sliding: every friction slides alike
     np.testing.assert_allclose(ratio[7], 1.0, atol=1e-6)
-    np.testing.assert_array_equal(friction_likelihood(circles[1:], replay), np.ones((8, 2)))  # two frames: nothing
+    assert MOTION_FLOOR <= ratio[8] < 0.1          # nearer the low friction's rolling, no surer than the floor
+    np.testing.assert_array_equal(friction_likelihood(circles[1:], replay), np.ones((9, 2)))  # two frames: nothing
 
 
 def test_the_size_and_the_colour_pick_the_material(world):
@@ -69,14 +75,34 @@ def test_the_size_and_the_colour_pick_the_material(world):
 
 def test_what_a_setting_fixes_says_nothing(world):
     params, camera, _ = world
-    for setting in ("friction", "mass"):
-        labels = label_table(setting, params["world"])
-        r_px = float(camera.sphere_radius_px(labels[0]["radius"]))
-        circles = buffers(np.full((3, 2, 2), 60.0), r_px)
-        colours = np.array([0.8 * np.array(labels[0]["color"]), [0.0, 0.0, 0.0]])  # shaded; nothing measured
-        like = appearance_likelihood(circles, colours, labels, camera)
-        if setting == "friction":  # one radius and one colour: every label alike
-            np.testing.assert_allclose(like, like[:, :1].repeat(len(labels), 1))
-        else:  # one colour, three radii: the size alone decides
-            np.testing.assert_array_equal(like.argmax(1), [0, 0])
-            np.testing.assert_allclose(like[1] / like[1, 0], like[0] / like[0, 0])
+    labels = label_table("friction", params["world"])  # one radius, one colour
+    circles = buffers(np.full((3, 1, 2), 60.0), float(camera.sphere_radius_px(labels[0]["radius"])))
+    like = appearance_likelihood(circles, 0.8 * np.array([labels[0]["color"]]), labels, camera)
+    np.testing.assert_allclose(like, like[:, :1].repeat(len(labels), 1))
+    labels = label_table("mass", params["world"])  # one colour, three radii: the size alone decides
+    circles = buffers(np.full((3, 1, 2), 60.0), float(camera.sphere_radius_px(labels[2]["radius"])))
+    np.testing.assert_array_equal(appearance_likelihood(circles, 0.8 * np.array([labels[0]["color"]]), labels,
+                                                        camera).argmax(1), [2])
+
+
+def test_no_colour_measured_leaves_the_size(world):
+    params, camera, _ = world
+    labels = label_table("material", params["world"])
+    circles = buffers(np.full((3, 1, 2), 60.0), float(camera.sphere_radius_px(labels[1]["radius"])))
+    like = appearance_likelihood(circles, np.zeros((1, 3)), labels, camera)[0]
+    np.testing.assert_allclose(like[1], like[4])  # the two materials of that radius, alike
+    assert like[1] > 50 * like[[0, 2, 3, 5]].max()
+
+
+def test_label_evidence_maps_labels_to_their_friction(world):
+    params, camera, replay = world
+    labels = label_table("mass_friction", params["world"])  # label 3k + i
+    t = np.arange(3.0)[:, None]
+    r_px = float(camera.sphere_radius_px(labels[1]["radius"]))
+    high = replay.rolling_decelerations(np.array([r_px]))[0, 1]
+    circles = buffers(np.stack([60 + 6.0 * t * [1, 0] - 0.5 * high * t**2 * [1, 0]], axis=1), r_px)
+    like = label_evidence(circles, 0.8 * np.array([labels[0]["color"]]), labels, replay, camera)[0]
+    assert like.argmax() == 4  # radius 0.07 and the high friction
+    unsorted = Replay(camera, {**params["world"], "rolling_frictions": [0.01, 0.0001]}, 30)
+    np.testing.assert_allclose(label_evidence(circles, 0.8 * np.array([labels[0]["color"]]), labels, unsorted,
+                                              camera)[0], like)
