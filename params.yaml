@@ -97,6 +97,7 @@ flow:
   backward_splits:
   - test
   farneback:
+    scale: 0.5
     pyr_scale: 0.5
     levels: 3
     winsize: 15

@@ -1,6 +1,6 @@
 """Perception cost at 256x256: milliseconds per flow pair for each method, and per detected frame.
 
-Baselines measured in the same run: Farnebäck for flow (the thesis's choice) and the
+Baselines measured in the same run: Farnebäck on full-size frames for flow (the thesis's) and the
 thesis's SimpleBlobDetector for detection; ratios are against them.
 
     .venv/bin/python benchmarks/perception.py [--pairs 20]
@@ -44,13 +44,15 @@ def main() -> None:
     pairs = [(g[i], g[i + 1]) for i in range(args.pairs)]
     model = SpyNet(levels=int(params["flow"]["spynet"]["levels"])).eval()
     scale = float(params["flow"]["spynet"]["scale"])
-    rows = [("farneback", per_call_ms(lambda p: farneback(p[0], p[1], params["flow"]["farneback"]), pairs))]
+    fb = params["flow"]["farneback"]
+    rows = [(f"farneback scale {s}", per_call_ms(lambda p: farneback(p[0], p[1], {**fb, "scale": s}), pairs))
+            for s in (1.0, float(fb["scale"]))]
     for s in (1.0, scale):
         rows.append((f"spynet scale {s}", per_call_ms(lambda p: spynet_flows(model, p[0][None], p[1][None], s), pairs)))
     base = rows[0][1]
     print(f"flow, ms per pair at 256x256 ({args.pairs} pairs, {torch.get_num_threads()} torch threads)")
     for name, ms in rows:
-        print(f"  {name:22s} {ms:8.1f} ms   ratio to farneback {ms / base:6.2f}")
+        print(f"  {name:22s} {ms:8.1f} ms   ratio to farneback at full size (the thesis's) {ms / base:6.2f}")
     thesis = per_call_ms(detect_thesis, list(frames))
     ours = per_call_ms(detect, list(frames))
     print(f"detection, ms per frame ({len(frames)} frames)")

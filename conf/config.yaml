@@ -48,7 +48,8 @@ flow:
     val: 2
     test: 4             # 20 sims x 4 windows x 3 spheres: a label accuracy good to about +-0.02
   backward_splits: [test]  # splits that also store backward flows: only the thesis's backtracking reads them
-  farneback:            # OpenCV's standard parameters
+  farneback:            # OpenCV's standard parameters, on frames resized by `scale`
+    scale: 0.5          # 256 -> 128 px: displacements halve into the pyramid's reach (1.0: the thesis)
     pyr_scale: 0.5
     levels: 3
     winsize: 15

@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["detect_thesis", "detect", "foreground", "fit_circle", "fit_union"]
+__all__ = ["detect_thesis", "detect", "foreground", "fit_circle", "fit_union", "whole_distances"]
 
 
 # ------------------------------------------------------------------ the thesis
@@ -144,6 +144,16 @@ def foreground(rgb: np.ndarray, background=(255, 255, 255), tol: int = 24) -> np
     return (cv2.inRange(np.ascontiguousarray(rgb), lo, hi) == 0).view(np.uint8)
 
 
+def whole_distances(dt: np.ndarray) -> np.ndarray:
+    """OpenCV's precise L2 distance transform (float32) -> the exact root of each whole squared distance.
+
+    Its float32 roots differ by an ulp from one process to the next (with its buffers' memory
+    layout), which broke ties between equal peaks either way: one frame gave two sets of seeds,
+    and fit_union two centres 1e-3 px apart, so the same params wrote two proposal files.
+    """
+    return np.sqrt(np.rint(np.square(dt.astype(np.float64))))
+
+
 def _seeds(m: np.ndarray, min_radius: float) -> np.ndarray:
     """Disc seeds (K, 3) for a component: peaks of its distance transform, strongest first.
 
@@ -153,7 +163,7 @@ def _seeds(m: np.ndarray, min_radius: float) -> np.ndarray:
     a stronger disc is a ridge artefact, not a sphere: a smaller sphere that touches
     a larger one has its centre 2 sqrt(r1 r2) > r1 from the larger centre.
     """
-    dt = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dt = whole_distances(cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE))
     peak = (dt >= cv2.dilate(dt, np.ones((3, 3), np.uint8))) & (dt >= min_radius)
     ys, xs = np.nonzero(peak)
     order = np.argsort(-dt[ys, xs], kind="stable")

@@ -39,12 +39,43 @@ def gray(frames: np.ndarray) -> np.ndarray:
     return np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in flat]).reshape(frames.shape[:-1])
 
 
+def downscale(gray: np.ndarray, scale: float) -> np.ndarray:
+    """Grayscale frames (N, H, W) resized by `scale` (area averaging); as they are at scale 1."""
+    if scale == 1.0:
+        return gray
+    h, w = gray.shape[-2:]
+    size = (max(int(round(w * scale)), 8), max(int(round(h * scale)), 8))
+    return np.stack([cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray])
+
+
+def upscale_flows(flows: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Flows (N, h', w', 2) of downscaled frames -> (N, H, W, 2) in full-size pixels."""
+    if flows.shape[1:3] == (h, w):
+        return flows
+    sx, sy = w / flows.shape[2], h / flows.shape[1]
+    flows = np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_LINEAR) for f in flows])
+    flows[..., 0] *= sx
+    flows[..., 1] *= sy
+    return flows
+
+
 def farneback(gray1: np.ndarray, gray2: np.ndarray, params: dict) -> np.ndarray:
-    """cv2.calcOpticalFlowFarneback(prev=gray1, next=gray2) with the configured parameters."""
-    return cv2.calcOpticalFlowFarneback(
-        gray1, gray2, None, float(params["pyr_scale"]), int(params["levels"]), int(params["winsize"]),
+    """cv2.calcOpticalFlowFarneback(prev=gray1, next=gray2) with the configured parameters, on the
+    frames resized by params["scale"] (flow returned at full size).
+
+    At 0.5 a sphere's displacement of up to ~20 px a frame halves, within reach of the
+    pyramid: on the default profile's test split the EPE on the spheres falls from
+    0.75-1.52 px to 0.20-0.23 px at ~40% of the time, while the flow spreads onto the
+    still background (EPE over the frame 0.31-0.49 -> 0.66-0.98 px).
+    """
+    h, w = gray1.shape
+    scale = float(params["scale"])
+    a, b = downscale(gray1[None], scale)[0], downscale(gray2[None], scale)[0]
+    flow = cv2.calcOpticalFlowFarneback(
+        a, b, None, float(params["pyr_scale"]), int(params["levels"]), int(params["winsize"]),
         int(params["iterations"]), int(params["poly_n"]), float(params["poly_sigma"]), int(params["flags"]),
     )
+    return upscale_flows(flow[None], h, w)[0]
 
 
 def ground_truth_flow(mask_src: np.ndarray, centres_src: np.ndarray, centres_dst: np.ndarray) -> np.ndarray:
@@ -65,18 +96,10 @@ def spynet_flows(model, gray_a: np.ndarray, gray_b: np.ndarray, scale: float, ba
     from pipeline.spynet import flow_pairs
 
     h, w = gray_a.shape[-2:]
-    if scale != 1.0:
-        size = (max(int(round(w * scale)), 8), max(int(round(h * scale)), 8))
-        gray_a = np.stack([cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray_a])
-        gray_b = np.stack([cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray_b])
+    gray_a, gray_b = downscale(gray_a, scale), downscale(gray_b, scale)
     rgb_a = np.repeat(gray_a[..., None], 3, axis=-1)
     rgb_b = np.repeat(gray_b[..., None], 3, axis=-1)
-    flows = flow_pairs(model, rgb_a, rgb_b, batch_size=batch_size)
-    if scale != 1.0:
-        sx, sy = w / flows.shape[2], h / flows.shape[1]
-        flows = np.stack([cv2.resize(f, (w, h), interpolation=cv2.INTER_LINEAR) for f in flows])
-        flows[..., 0] *= sx
-        flows[..., 1] *= sy
+    flows = upscale_flows(flow_pairs(model, rgb_a, rgb_b, batch_size=batch_size), h, w)
     return flows.astype(np.float32)
 
 

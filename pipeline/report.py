@@ -221,7 +221,9 @@ def markdown(params: dict, res: Results) -> str:
 
     out += ["## Optical flow end-point error", "",
             "Test split, against ground-truth flow (a sphere's pixels move with its projected centre; background 0), "
-            "forward and backward pairs of the buffer windows.", ""]
+            "forward and backward pairs of the buffer windows. Farnebäck runs on frames resized by "
+            f"{params['flow']['farneback']['scale']}, SpyNet by {params['flow']['spynet']['scale']} (the thesis: full "
+            "size).", ""]
     rows = []
     for s in settings:
         for flow in flows:

@@ -4,7 +4,7 @@ import argparse
 import json
 from pathlib import Path
 
-from pipeline.config import load_params
+from pipeline.config import load_params, positive
 from pipeline.errors import ConfigError
 from pipeline.flow import FLOW_METHODS, flow_setting, load_spynet
 from pipeline.scene import SPLITS, check_setting
@@ -25,6 +25,9 @@ def main() -> None:
     if not isinstance(splits, list) or "test" not in splits or not set(splits) <= set(SPLITS):
         raise ConfigError(f"flow.backward_splits: a list of splits that includes test (the thesis's estimator is "
                           f"scored there), got {splits!r}")
+    scale = positive(params, f"flow.{args.flow}.scale")
+    if scale > 1:
+        raise ConfigError(f"flow.{args.flow}.scale: frames are resized down, so it must lie in (0, 1], got {scale}")
     model = load_spynet("models/spynet/model.pt") if args.flow == "spynet" else None
     metrics = flow_setting(params, args.setting, args.flow, Path("data/sims") / args.setting,
                            Path("data/flow") / args.setting / args.flow, model)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.camera import Camera
-from pipeline.detection import detect, detect_thesis, fit_circle
+from pipeline.detection import detect, detect_thesis, fit_circle, whole_distances
 from pipeline.generate import simulate
 from pipeline.metrics import DetectionTally
 from tests.conftest import composed
@@ -195,3 +195,17 @@ def test_fit_circle_recovers_a_partial_arc():
     t = np.linspace(0.2, 2.0, 40)  # about 100 degrees of arc
     pts = np.column_stack([5.0 + 12.0 * np.cos(t), -3.0 + 12.0 * np.sin(t)])
     np.testing.assert_allclose(fit_circle(pts), [5.0, -3.0, 12.0], atol=1e-6)
+
+
+
+def test_whole_distances_undo_an_ulp_of_float32_rounding():
+    """Seeds break ties between equal distance-transform peaks: an ulp either way must not matter."""
+    exact = np.sqrt(np.arange(0, 2000, dtype=np.float64))
+    f32 = exact.astype(np.float32)
+    for shifted in (f32, np.nextafter(f32, np.float32(np.inf)), np.nextafter(f32, np.float32(0))):
+        np.testing.assert_array_equal(whole_distances(np.abs(shifted)), exact)
+    m = np.zeros((40, 60), np.uint8)
+    cv2.circle(m, (20, 20), 12, 1, -1)
+    cv2.circle(m, (40, 20), 12, 1, -1)  # two equal discs: two equal peaks
+    dt = whole_distances(cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE))
+    assert dt[20, 20] == dt[20, 40] == np.sqrt(np.rint(dt[20, 20] ** 2))

@@ -1,13 +1,18 @@
 """Flow: windows, ground truth, Farnebäck against it, the npz format and its errors."""
 
+import subprocess
+import sys
+
 import cv2
 import numpy as np
 import pytest
+import yaml
 
 from pipeline.errors import ConfigError, DataError
 from pipeline.flow import FlowFile, farneback, ground_truth_flow, load_flow, save_flow, spynet_flows
 from pipeline.spynet import SpyNet
 from pipeline.windows import buffer_pairs, valid_starts, window_starts
+from tests.conftest import composed
 
 
 def test_windows_leave_room_for_the_future():
@@ -79,3 +84,29 @@ def test_npz_round_trip_and_errors(tmp_path):
     np.savez(tmp_path / "sim-00002.npz", starts=np.array([0]))
     with pytest.raises(DataError, match="missing arrays pairs"):
         load_flow(tmp_path / "sim-00002.npz")
+
+
+def test_farneback_scale(params):
+    """At scale 1 the plain OpenCV call; at 0.5 a displacement of most of a radius is still followed."""
+    fp = params["flow"]["farneback"]
+    a, mask = disc_frame(50, 60, r=20, size=128)
+    b, _ = disc_frame(59, 53, r=20, size=128)
+    ga, gb = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (a, b))
+    plain = cv2.calcOpticalFlowFarneback(ga, gb, None, fp["pyr_scale"], fp["levels"], fp["winsize"],
+                                         fp["iterations"], fp["poly_n"], fp["poly_sigma"], fp["flags"])
+    np.testing.assert_array_equal(farneback(ga, gb, {**fp, "scale": 1.0}), plain)
+    half = farneback(ga, gb, {**fp, "scale": 0.5})
+    assert half.shape == plain.shape and half.dtype == np.float32
+    inner = cv2.erode(mask, np.ones((9, 9), np.uint8)) > 0
+    gt = ground_truth_flow(mask, np.array([[50.0, 60.0]]), np.array([[59.0, 53.0]]))
+    assert np.linalg.norm(half[inner] - gt[inner], axis=-1).mean() < 1.0
+
+
+def test_flow_stage_refuses_a_scale_above_one(tmp_path):
+    params = composed()
+    params["flow"]["farneback"]["scale"] = 2.0
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    out = subprocess.run([sys.executable, "-m", "stages.flow", "--setting", "mass", "--flow", "farneback",
+                          "--params", str(path)], capture_output=True, text=True)
+    assert out.returncode != 0 and "flow.farneback.scale" in out.stderr and len(out.stderr.strip().splitlines()) == 1

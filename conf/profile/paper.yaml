@@ -1,6 +1,7 @@
 # @package _global_
 # The thesis's sizes (sections 4.1, 4.4): 1000/200/200 simulations per setting, full
-# 256x256 frames into the CNN, 5 epochs x 1000 iterations, SpyNet at full resolution. A GPU box.
+# 256x256 frames into the CNN, 5 epochs x 1000 iterations, Farnebäck and SpyNet at full
+# resolution. A GPU box.
 generate:
   sims:
     train: 1000
@@ -11,6 +12,8 @@ flow:
     train: 4
     val: 2
     test: 4
+  farneback:
+    scale: 1.0
   spynet:
     scale: 1.0
     train:
