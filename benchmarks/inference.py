@@ -48,9 +48,10 @@ def main() -> None:
     for est in ESTIMATORS:
         d = Deanimator(cnn, meta, params, camera, fps, args.flow, est, spynet)
         d.predict(windows[0], future)  # warm-up
-        parts = [d.predict(w, future).timings for w in windows]
+        preds = [d.predict(w, future) for w in windows]
+        parts = [p.timings for p in preds]
         times[est] = {k: 1e3 * float(np.median([p[k] for p in parts])) for k in parts[0]}
-        times[est]["total"] = 1e3 * float(np.median([sum(p.values()) for p in parts]))
+        times[est]["total"] = 1e3 * float(np.median([p.elapsed for p in preds]))  # wall: ours overlaps flow and detection
     print(f"inference, median ms per prediction ({len(windows)} windows, {args.flow}, "
           f"{torch.get_num_threads()} torch threads, CNN input {tr['size']} px, precision {params['evaluate']['precision']})")
     for est, t in times.items():

@@ -44,7 +44,8 @@ class Prediction:
     cnn_labels: np.ndarray    # (N,) the CNN's own argmax (the thesis's estimator's labels)
     balls: list[Ball]         # recovered intrinsics
     states: np.ndarray        # (steps + 1, N, 13) world states from t+q on
-    timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics
+    timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics (ours: flow overlaps detection)
+    elapsed: float = 0.0      # seconds, wall time of the whole prediction
 
 
 @lru_cache(maxsize=1)
@@ -52,18 +53,34 @@ def _threads() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=os.cpu_count() or 1)
 
 
-def window_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=None, forward=(), backward=()):
-    """Flows between consecutive buffer frames: {i: flow i -> i+1} for i in forward, {i: flow i+1 -> i} for i in backward."""
+def start_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=None, forward=(), backward=()):
+    """Start the flows between consecutive buffer frames; returns a call that waits for them:
+    ({i: flow i -> i+1} for i in forward, {i: flow i+1 -> i} for i in backward).
+
+    Farnebäck runs on the worker threads, one pair per core (OpenCV's Farnebäck is single-threaded
+    and frees the GIL), so the caller can work meanwhile. SpyNet runs when collected, on the calling
+    thread: torch's intra-op pool belongs to it, and from a worker thread SpyNet and the CNN after
+    it ran ~1.5x slower.
+    """
     g = gray(np.stack(frames))
     pairs = [(g[i], g[i + 1]) for i in forward] + [(g[i + 1], g[i]) for i in backward]
-    if not pairs:
-        flows = []
-    elif method == "farneback":  # one pair per core: OpenCV's Farnebäck is single-threaded and frees the GIL
-        flows = list(_threads().map(lambda ab: farneback(*ab, flow_params["farneback"]), pairs))
+    if method == "farneback":
+        jobs = [_threads().submit(farneback, a, b, flow_params["farneback"]) for a, b in pairs]
+        run = lambda: [job.result() for job in jobs]  # noqa: E731
     else:
-        flows = list(spynet_flows(model, np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]),
-                                  float(flow_params["spynet"]["scale"])))
-    return dict(zip(forward, flows[:len(forward)])), dict(zip(backward, flows[len(forward):]))
+        scale = float(flow_params["spynet"]["scale"])
+        run = lambda: list(spynet_flows(model, np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]),  # noqa: E731
+                                        scale)) if pairs else []
+
+    def collect():
+        flows = run()
+        return dict(zip(forward, flows[:len(forward)])), dict(zip(backward, flows[len(forward):]))
+    return collect
+
+
+def window_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=None, forward=(), backward=()):
+    """Flows between consecutive buffer frames: {i: flow i -> i+1} for i in forward, {i: flow i+1 -> i} for i in backward."""
+    return start_flows(frames, method, flow_params, model, forward, backward)()
 
 
 class Deanimator:
@@ -133,35 +150,51 @@ class Deanimator:
         return frames
 
     def predict(self, frames: list[np.ndarray], steps: int) -> Prediction:
-        """frames: the q buffer frames (RGB uint8), oldest first."""
+        """frames: the q buffer frames (RGB uint8), oldest first.
+
+        `elapsed` is the wall time of the whole prediction. Our detector reads no flow, so it runs
+        while Farnebäck's flows are computed (SpyNet's run after it, on this thread): for ours
+        `flow` (start to flows ready) then overlaps `detection`.
+        """
         q = len(frames)
         timings = {}
         start = time.perf_counter()
         # Only the flows this estimator reads: the CNN's forward flows (none for the buffer-only input), and
         # the backward flows of the thesis's backtracking (ours follows its detections).
         pairs = list(range(q - 1))
-        forward, backward = window_flows(frames, self.flow, self.params["flow"], self.spynet,
-                                         forward=pairs if self.meta["kind"] != "buffer" else [],
-                                         backward=pairs if self.estimator == "thesis" else [])
-        timings["flow"] = time.perf_counter() - start
+        flows = start_flows(frames, self.flow, self.params["flow"], self.spynet,
+                            forward=pairs if self.meta["kind"] != "buffer" else [],
+                            backward=pairs if self.estimator == "thesis" else [])
 
-        start = time.perf_counter()
-        circles, colours, v_ours, v_flow = window_proposals(
-            dict(enumerate(frames)), backward, -1, q, self.estimator, self.replay)
+        def propose(backward):
+            began = time.perf_counter()
+            out = window_proposals(dict(enumerate(frames)), backward, -1, q, self.estimator, self.replay)
+            return out, time.perf_counter() - began
+
+        if self.estimator == "thesis":  # its backtracking reads the backward flows
+            forward, backward = flows()
+            timings["flow"] = time.perf_counter() - start
+            proposals, timings["detection"] = propose(backward)
+        else:  # ours reads no flow to detect: it detects while Farnebäck runs on the worker threads
+            proposals, timings["detection"] = propose({})
+            forward, _ = flows()
+            timings["flow"] = time.perf_counter() - start
+        circles, colours, v_ours, v_flow = proposals
         velocity_px = v_ours if self.estimator == "ours" else v_flow
-        timings["detection"] = time.perf_counter() - start
 
-        start = time.perf_counter()
+        began = time.perf_counter()
         probs = self.classify(frames, [forward[i] for i in sorted(forward)], circles)
         cnn_labels, labels = probs.argmax(1), self.label(probs, circles, colours)
-        timings["cnn"] = time.perf_counter() - start
+        timings["cnn"] = time.perf_counter() - began
 
-        start = time.perf_counter()
+        began = time.perf_counter()
         last = circles[-1]
         radii = self.camera.sphere_radius_m(last[:, 2])
         positions = self.camera.sphere_centre(last[:, :2], radii)
         velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)
         balls = self.balls(labels, radii, colours)
         states, _ = self.rollout(balls, positions, velocities, rolling_spin(velocities, radii), steps)
-        timings["physics"] = time.perf_counter() - start
-        return Prediction(circles, colours, velocity_px, labels, cnn_labels, balls, states, timings)
+        timings["physics"] = time.perf_counter() - began
+        return Prediction(circles, colours, velocity_px, labels, cnn_labels, balls, states,
+                          {k: timings[k] for k in ("flow", "detection", "cnn", "physics")},
+                          time.perf_counter() - start)

@@ -68,17 +68,16 @@ class Score:
     def __init__(self, future: int):
         self.tally, self.errors = DetectionTally(), StepErrors(future)
         self.refs = {name: StepErrors(future) for name in REFERENCES}
-        self.label_hits, self.cnn_hits, self.recon, self.timings = [], [], [], []
+        self.label_hits, self.cnn_hits, self.recon, self.timings, self.elapsed = [], [], [], [], []
 
     def metrics(self, mm_per_px: float) -> dict:
-        total = [sum(t.values()) for t in self.timings]
         return {
             "detection": self.tally.scores(),
             "label_accuracy": float(np.mean(self.label_hits)) if self.label_hits else 0.0,
             "label_accuracy_cnn": float(np.mean(self.cnn_hits)) if self.cnn_hits else 0.0,  # the CNN alone
             "recon_mse": float(np.mean(self.recon)),
             **self.errors.summary(REPORT_STEPS),
-            "inference_s": {**mean_sd(total),
+            "inference_s": {**mean_sd(self.elapsed),  # wall time; ours overlaps its flow and detection
                             "breakdown": {k: float(np.mean([t[k] for t in self.timings])) for k in self.timings[0]}},
             "windows": len(self.timings),
             "matched_spheres": len(self.label_hits),
@@ -122,6 +121,7 @@ def evaluate(params: dict, setting: str, deanimators: dict[str, Deanimator], sim
                     deanimator.predict(buffer, future)
                 pred = deanimator.predict(buffer, future)
                 score.timings.append(pred.timings)
+                score.elapsed.append(pred.elapsed)
                 pairs = score.tally.add(np.column_stack([pos_px[:, last], radii_px[:, last]]), pred.circles[-1])
                 if pairs:
                     g = np.array([p[0] for p in pairs])

@@ -79,6 +79,7 @@ def test_deanimation_of_rendered_frames(sims, tmp_path, estimator):
     d = Deanimator(model, meta, params, cam, info["fps"], "farneback", estimator)
     pred = d.predict([frames[11], frames[12], frames[13]], 5)
     assert pred.states.shape[0] == 6 and set(pred.timings) == {"flow", "detection", "cnn", "physics"}
+    assert 0 < pred.elapsed <= sum(pred.timings.values()) + 1e-3  # ours overlaps flow and detection
     if estimator == "thesis":  # the CNN's label as it is; ours weighs it by the evidence
         np.testing.assert_array_equal(pred.labels, pred.cnn_labels)
     true = cam.project(states[:, 13:19, :3])
