@@ -26,10 +26,10 @@ import torch
 from pipeline.camera import Camera
 from pipeline.cnn import fuse_batch_norm
 from pipeline.cnn_inputs import proposal_input
+from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import for_inference
-from pipeline.evidence import label_evidence
 from pipeline.proposals import Replay, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
@@ -76,11 +76,6 @@ def start_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=
         flows = run()
         return dict(zip(forward, flows[:len(forward)])), dict(zip(backward, flows[len(forward):]))
     return collect
-
-
-def window_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=None, forward=(), backward=()):
-    """Flows between consecutive buffer frames: {i: flow i -> i+1} for i in forward, {i: flow i+1 -> i} for i in backward."""
-    return start_flows(frames, method, flow_params, model, forward, backward)()
 
 
 class Deanimator:

@@ -41,6 +41,11 @@ def _cdf(z) -> np.ndarray:
     return 0.5 * (1 + _erf(np.asarray(z, dtype=float) / math.sqrt(2)).astype(float))
 
 
+def _floored(x: np.ndarray, floor: float, top=1.0) -> np.ndarray:
+    """x / top, in [0, 1], lifted to [floor, 1]: no hypothesis is ruled out by more than 1 / floor."""
+    return (1 - floor) * x / top + floor
+
+
 def friction_likelihood(circles: np.ndarray, replay) -> np.ndarray:
     """(N, K): how well each of `replay.rolling_frictions` explains the motion of the buffer circles (q, N, 3).
 
@@ -76,10 +81,10 @@ def friction_likelihood(circles: np.ndarray, replay) -> np.ndarray:
     line = _pdf(p, 0.0, sd)
     like = (((1 - SLIPPING - OTHER) * _pdf(s, e, sd) + SLIPPING * (into_rolling + sliding) / 2) * line
             + OTHER / (2 * OTHER_RANGE) ** 2)
-    like = (1 - MOTION_FLOOR) * like / like.max(axis=1, keepdims=True) + MOTION_FLOOR
+    like = _floored(like, MOTION_FLOOR, like.max(axis=1, keepdims=True))
     rest = (m.speed < REST_SPEED) & (m.size[:, 0] <= SMOOTH)  # slow, and not struck
     top = np.maximum(a.max(axis=1, keepdims=True), 1e-300)  # frictionless worlds: every a_k is 0
-    like[rest] *= ((1 - REST_FLOOR) * a / top + REST_FLOOR)[rest]
+    like[rest] *= _floored(a, REST_FLOOR, top)[rest]
     return like
 
 
@@ -100,8 +105,7 @@ def appearance_likelihood(circles: np.ndarray, colours: np.ndarray, labels: list
     want = palette / palette.sum(axis=1, keepdims=True)
     colour = np.exp(-0.5 * (((seen[:, None, :] - want[None, :, :]) / CHROMA_SD) ** 2).sum(axis=2))
     colour[total[:, 0] <= 0] = 1.0  # nothing inside the circle to measure
-    floor = lambda x: (1 - APPEARANCE_FLOOR) * x + APPEARANCE_FLOOR  # noqa: E731
-    return floor(size) * floor(colour)
+    return _floored(size, APPEARANCE_FLOOR) * _floored(colour, APPEARANCE_FLOOR)
 
 
 def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera) -> np.ndarray:
