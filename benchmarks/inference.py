@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.camera import Camera  # noqa: E402
 from pipeline.cnn import build_model  # noqa: E402
-from pipeline.deanimate import ESTIMATORS, Deanimator  # noqa: E402
+from pipeline.deanimate import ESTIMATORS, Deanimator, inference_threads  # noqa: E402
 from pipeline.generate import simulate  # noqa: E402
 from pipeline.scene import label_table  # noqa: E402
 from pipeline.spynet import SpyNet  # noqa: E402
@@ -34,7 +34,7 @@ def main() -> None:
     parser.add_argument("--flow", default="farneback", choices=("farneback", "spynet"))
     args = parser.parse_args()
     params = composed()
-    torch.set_num_threads(int(params["parallel"]["n_jobs"]))
+    inference_threads(int(params["parallel"]["n_jobs"]))
     q, future, tr = int(params["buffer"]["q"]), int(params["buffer"]["future"]), params["train"]
     labels = label_table("mass", params["world"])
     meta = {"kind": "buffer_flow", "crop": int(tr["crop"]), "size": int(tr["size"]), "labels": labels}

@@ -15,6 +15,7 @@ stay readable. crop = 0 uses the full frame, as the thesis did.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import cv2
@@ -44,11 +45,11 @@ def flow_channels(kind: str, q: int) -> list[tuple[int, int]]:
     return [] if kind == "buffer" else [(first + 2 * i, first + 2 * i + 1) for i in range(q - 1)]
 
 
-def _window(image: np.ndarray, x0: int, y0: int, crop: int) -> np.ndarray:
-    """crop x crop pixels from (x0, y0) on, zero outside the image."""
-    h, w = image.shape[:2]
-    out = np.zeros((crop, crop, *image.shape[2:]), dtype=image.dtype)
-    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + crop, w), min(y0 + crop, h)
+def _window(image: np.ndarray, x0: int, y0: int, w: int, h: int) -> np.ndarray:
+    """h x w pixels from (x0, y0) on, zero outside the image."""
+    ih, iw = image.shape[:2]
+    out = np.zeros((h, w, *image.shape[2:]), dtype=image.dtype)
+    sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + w, iw), min(y0 + h, ih)
     if sx1 > sx0 and sy1 > sy0:
         out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image[sy0:sy1, sx0:sx1]
     return out
@@ -60,32 +61,58 @@ def disc(shape: tuple[int, int], x: float, y: float, r: float) -> np.ndarray:
     return (xs - x) ** 2 + (ys - y) ** 2 <= r * r
 
 
+def _blocks(n: int, size: int) -> tuple[int, int]:
+    """(input, output) pixels of the smallest blocks that INTER_AREA maps onto each other when it
+    shrinks n pixels to size; (n, size) when it enlarges (it interpolates then: no local blocks)."""
+    g = math.gcd(n, size) if n >= size else 1
+    return n // g, size // g
+
+
+def _span(centre: float, r: float, block: int, n: int) -> tuple[int, int]:
+    """The whole blocks [lo, hi) of n pixels that hold every pixel centre within r of centre."""
+    lo, hi = max(math.floor(centre - r), 0), min(math.floor(centre + r) + 1, n)
+    if hi <= lo:
+        return 0, 0
+    return lo // block * block, min(-(-hi // block) * block, n)
+
+
 def proposal_input(frames: list[np.ndarray], flows: list[np.ndarray], circles: np.ndarray, kind: str,
                    crop: int, size: int) -> np.ndarray:
     """One proposal's network input (C, size, size) float32.
 
     frames: the q buffer frames (H, W, 3) uint8; flows: the q-1 forward flows (H, W, 2);
-    circles: (q, 3) the proposal's circle in each buffer frame. Cropping first, then
-    masking in crop coordinates, costs a crop's pixels rather than a frame's.
+    circles: (q, 3) the proposal's circle in each buffer frame. A plane is zero outside its
+    disc, so only the whole INTER_AREA blocks under the disc are masked and resized: the same
+    values as resizing the whole masked crop or frame, at a disc's cost rather than a frame's.
     """
     h, w = frames[0].shape[:2]
     if crop:
         x0 = int(round(circles[:, 0].mean() - crop / 2))
         y0 = int(round(circles[:, 1].mean() - crop / 2))
-        view, shape = (lambda image: _window(image, x0, y0, crop)), (crop, crop)
+        shape = (crop, crop)
     else:
         x0 = y0 = 0
-        view, shape = (lambda image: image), (h, w)
-    resize = (lambda a: a) if shape[0] == size else \
-        (lambda a: cv2.resize(a, (size, size), interpolation=cv2.INTER_AREA).reshape(size, size, -1))
+        shape = (h, w)
+    (by, oy), (bx, ox) = _blocks(shape[0], size), _blocks(shape[1], size)
     planes = []
     if kind in ("buffer_flow", "buffer"):
-        for frame, (x, y, r) in zip(frames, circles):
-            planes.append(resize(view(frame).astype(np.float32) / 255.0 * disc(shape, x - x0, y - y0, r)[..., None]))
+        planes += [(frame, circle, 255.0) for frame, circle in zip(frames, circles)]
     if kind in ("buffer_flow", "flow"):
-        for flow, (x, y, r) in zip(flows, circles[:-1]):
-            planes.append(resize(view(flow).astype(np.float32) / FLOW_SCALE * disc(shape, x - x0, y - y0, r)[..., None]))
-    return np.ascontiguousarray(np.concatenate(planes, axis=-1).transpose(2, 0, 1))
+        planes += [(flow, circle, FLOW_SCALE) for flow, circle in zip(flows, circles[:-1])]
+    out = np.zeros((sum(image.shape[2] for image, _, _ in planes), size, size), dtype=np.float32)
+    c = 0
+    for image, (x, y, r), scale in planes:
+        x, y, channels = x - x0, y - y0, image.shape[2]
+        (a0, a1), (b0, b1) = _span(y, r, by, shape[0]), _span(x, r, bx, shape[1])
+        if a1 > a0 and b1 > b0:
+            part = _window(image, x0 + b0, y0 + a0, b1 - b0, a1 - a0).astype(np.float32) / scale
+            part *= disc(part.shape[:2], x - b0, y - a0, r)[..., None]
+            if (by, bx) != (oy, ox):
+                part = cv2.resize(part, ((b1 - b0) // bx * ox, (a1 - a0) // by * oy),
+                                  interpolation=cv2.INTER_AREA).reshape(-1, (b1 - b0) // bx * ox, channels)
+            out[c:c + channels, a0 // by * oy:a1 // by * oy, b0 // bx * ox:b1 // bx * ox] = part.transpose(2, 0, 1)
+        c += channels
+    return out
 
 
 def sim_inputs(sim_dir: Path, flow_path: Path, rows: pd.DataFrame, q: int, kind: str, crop: int, size: int):

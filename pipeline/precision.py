@@ -2,7 +2,9 @@
 
 bfloat16 on a CPU with native bf16 (AVX512-BF16 / AMX, oneDNN, channels-last) runs our
 ResNet18 ~1.7x and SpyNet ~3.4x faster than float32; on one without it bf16 is emulated
-and slower, so `auto` picks it only where it is native.
+and slower, so `auto` picks it only where it is native. A network of convolutions, pooling
+and linear layers alone (the ResNet) can also hold its bf16 weights in oneDNN's own layout
+(`prepacked`), reordered once rather than on every call: another ~1.5x on our ResNet18.
 """
 
 from __future__ import annotations
@@ -35,6 +37,25 @@ class Cast(nn.Module):
         return self.model(*(x.to(self.dtype).contiguous(memory_format=torch.channels_last) for x in inputs)).float()
 
 
-def for_inference(model: nn.Module, precision: str) -> nn.Module:
-    """`model` (converted in place) in eval mode, run in the precision's dtype."""
-    return Cast(model.eval(), inference_dtype(precision)).eval()
+class Prepacked(nn.Module):
+    """A float32 network of oneDNN-convertible layers run in bfloat16 on oneDNN tensors, weights prepacked."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        import warnings
+        with warnings.catch_warnings():  # its modules are built on torch.jit.script_method, deprecated since 2.9
+            warnings.simplefilter("ignore", FutureWarning)
+            from torch.utils.mkldnn import to_mkldnn
+        self.model = to_mkldnn(model, torch.bfloat16)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x.to(torch.bfloat16).to_mkldnn()).to_dense().float()
+
+
+def for_inference(model: nn.Module, precision: str, prepacked: bool = False) -> nn.Module:
+    """`model` (converted in place) in eval mode, run in the precision's dtype; `prepacked`: in bfloat16,
+    on oneDNN tensors with prepacked weights (only for a network whose every op takes them, as the ResNet)."""
+    dtype = inference_dtype(precision)
+    if prepacked and dtype == torch.bfloat16:
+        return Prepacked(model.eval()).eval()
+    return Cast(model.eval(), dtype).eval()

@@ -5,12 +5,10 @@ import csv
 import json
 from pathlib import Path
 
-import torch
-
 from pipeline.camera import Camera
 from pipeline.cnn import load_checkpoint
 from pipeline.config import load_params
-from pipeline.deanimate import ESTIMATORS, Deanimator
+from pipeline.deanimate import ESTIMATORS, Deanimator, inference_threads
 from pipeline.errors import DataError
 from pipeline.evaluation import evaluate
 from pipeline.flow import load_spynet
@@ -26,7 +24,7 @@ def main() -> None:
     args = parser.parse_args()
     params = load_params(args.params)
     check_setting(args.setting)
-    torch.set_num_threads(int(params["parallel"]["n_jobs"]))
+    inference_threads(int(params["parallel"]["n_jobs"]))
     name = f"{args.setting}/{args.flow}/{args.input}"
     cnn, meta = load_checkpoint(Path("models") / name / "model.pt", args.setting, args.input)
     if meta["flow"] != args.flow:

@@ -1,17 +1,60 @@
-"""The training augmentation and the networks' precision at test time."""
+"""The network inputs, the training augmentation and the networks' precision at test time."""
 
 import copy
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from pipeline.cnn import build_model
-from pipeline.cnn_inputs import flow_channels, proposal_input
+from pipeline.cnn_inputs import FLOW_SCALE, disc, flow_channels, proposal_input
 from pipeline.errors import ConfigError
 from pipeline.precision import for_inference
 from pipeline.spynet import SpyNet, flow_pairs
 from pipeline.training import dihedral
+
+
+def whole_image_input(frames, flows, circles, kind, crop, size):
+    """The input by its definition: each plane masked over the whole crop (or frame), then resized."""
+    h, w = frames[0].shape[:2]
+    x0 = int(round(circles[:, 0].mean() - crop / 2)) if crop else 0
+    y0 = int(round(circles[:, 1].mean() - crop / 2)) if crop else 0
+    ch, cw = (crop, crop) if crop else (h, w)
+    planes = ([(f, c, 255.0) for f, c in zip(frames, circles)] if kind != "flow" else []) + \
+             ([(f, c, FLOW_SCALE) for f, c in zip(flows, circles[:-1])] if kind != "buffer" else [])
+    out = []
+    for image, (x, y, r), scale in planes:
+        view = np.zeros((ch, cw, image.shape[2]), np.float32)
+        sx0, sy0, sx1, sy1 = max(x0, 0), max(y0, 0), min(x0 + cw, w), min(y0 + ch, h)
+        if sx1 > sx0 and sy1 > sy0:
+            view[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image[sy0:sy1, sx0:sx1]
+        masked = view / scale * disc((ch, cw), x - x0, y - y0, r)[..., None]
+        if (ch, cw) != (size, size):
+            masked = cv2.resize(masked, (size, size), interpolation=cv2.INTER_AREA).reshape(size, size, -1)
+        out.append(masked)
+    return np.concatenate(out, axis=-1).transpose(2, 0, 1)
+
+
+@pytest.mark.parametrize("crop, size", [(128, 48), (0, 48), (96, 48), (48, 48), (40, 48), (100, 32)])
+def test_an_input_built_under_its_discs_is_the_whole_image_one(crop, size):
+    """Only the INTER_AREA blocks under each disc are resized: the same values, bit for bit, for crops
+    that shrink by whole or fractional factors, that do not shrink, or that enlarge, and for discs
+    cut by the image border or outside it."""
+    rng = np.random.default_rng(crop + size)
+    for h, w in ((256, 256), (200, 320)):
+        frames = [rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(3)]
+        flows = [rng.normal(scale=5.0, size=(h, w, 2)).astype(np.float32) for _ in range(2)]
+        for _ in range(40):
+            start = [rng.uniform(-20, w + 20), rng.uniform(-20, h + 20)]
+            step = rng.normal(scale=6.0, size=2)
+            circles = np.array([[*(start + k * step), 0.0] for k in range(3)])
+            circles[:, 2] = rng.uniform(2.0, 30.0)
+            for kind in ("buffer_flow", "flow", "buffer"):
+                got = proposal_input(frames, flows, circles, kind, crop, size)
+                want = whole_image_input(frames, flows, circles, kind, crop, size)
+                assert got.dtype == np.float32 and got.shape == want.shape
+                np.testing.assert_array_equal(got, want, err_msg=f"{kind} {circles.tolist()}")
 
 
 def transform_scene(frames, flows, circles, element, size):
@@ -53,6 +96,12 @@ def test_bfloat16_networks_match_float32_and_precision_is_checked():
     with torch.inference_mode():
         p32, p16 = torch.softmax(exact(x), 1), torch.softmax(half(x), 1)
     assert p16.dtype == torch.float32 and (p16 - p32).abs().max() < 0.05
+    packed = for_inference(copy.deepcopy(model), "bfloat16", prepacked=True)
+    with torch.inference_mode():
+        pp = torch.softmax(packed(x), 1)
+    assert pp.dtype == torch.float32 and (pp - p32).abs().max() < 0.05
+    with torch.inference_mode():  # prepacking is a bfloat16 layout: float32 stays as it is
+        assert torch.equal(for_inference(copy.deepcopy(model), "float32", prepacked=True)(x), exact(x))
     # SpyNet through the flow API: float32 flows back, a bf16 rounding apart
     spynet = SpyNet(levels=4).eval()
     rng = np.random.default_rng(0)
