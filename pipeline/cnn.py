@@ -33,9 +33,13 @@ def fuse_batch_norm(model: nn.Module) -> nn.Module:
 
 
 def save_checkpoint(path, model: nn.Module, meta: dict) -> None:
+    """Weights and what using them needs, written whole or not at all. The meta is stored as its JSON
+    round trip: pickle records which of its objects are shared (one colour list for every label, or a
+    copy each), so equal metas built two ways gave two different files."""
+    import json
     import os
     tmp = str(path) + ".tmp"
-    torch.save({"state_dict": model.state_dict(), **meta}, tmp)
+    torch.save({"state_dict": model.state_dict(), **json.loads(json.dumps(meta))}, tmp)
     os.replace(tmp, path)
 
 

@@ -51,6 +51,19 @@ def checkpoint(tmp_path, setting="mass", kind="buffer_flow"):
     return path
 
 
+def test_equal_checkpoints_are_equal_files(tmp_path):
+    """The same weights and an equal meta, whatever objects it shares, give the same bytes (DVC hashes them)."""
+    import copy
+    labels = label_table("mass", composed()["world"])  # every label shares one colour list
+    model = build_model(13, 3)
+    meta = {"setting": "mass", "flow": "farneback", "input": "buffer_flow", "kind": "buffer_flow", "q": 3,
+            "channels": 13, "crop": 128, "size": 64}
+    for name, rows in (("shared", labels), ("copied", [copy.deepcopy(row) for row in labels])):
+        (tmp_path / name).mkdir()
+        save_checkpoint(tmp_path / name / "model.pt", model, {**meta, "labels": rows})
+    assert (tmp_path / "shared" / "model.pt").read_bytes() == (tmp_path / "copied" / "model.pt").read_bytes()
+
+
 def test_checkpoint_round_trip(tmp_path):
     model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
     assert meta["labels"][2]["mass"] == 0.6 and model(torch.zeros(1, 13, 64, 64)).shape == (1, 3)
