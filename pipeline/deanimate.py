@@ -20,6 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
+import cv2
 import numpy as np
 import torch
 
@@ -55,8 +56,6 @@ def inference_threads(n: int) -> None:
     the Farnebäck pairs that already run one per core (`start_flows`): on this 2-core machine
     the flows and detection of ours took 10.7 ms a window with them and 8.9 ms without.
     """
-    import cv2
-
     torch.set_num_threads(n)
     cv2.setNumThreads(1)
 

@@ -314,10 +314,9 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
             for src, dst in ((a, a + 1), (a + 1, a)):
                 gt = ground_truth_flow(sim.masks[at[src]], centres[:, src], centres[:, dst])
                 x, y, f, m = g[at[src]], g[at[dst]], gt, (sim.masks[at[src]] > 0).astype(np.float32)
-                if scale != 1.0:
-                    h, w = x.shape
-                    size = (int(round(w * scale)), int(round(h * scale)))
-                    x, y = (cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (x, y))
+                if scale != 1.0:  # the frames as spynet_flows resizes them, the truth to match
+                    x, y = downscale(np.stack([x, y]), scale)
+                    size = x.shape[::-1]
                     f = cv2.resize(f, size, interpolation=cv2.INTER_AREA) * np.float32(scale)
                     m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
                 ones.append(x)
