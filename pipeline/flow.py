@@ -231,13 +231,26 @@ def load_spynet(path: Path | str):
     return model.eval()
 
 
+def _sim_flow_file(sim_dir: Path, path: Path, setting: str, split: str, params: dict, method: str, model):
+    """sim_flows of one simulation saved to `path`: (file size, pairs computed, EPE sums, seconds)."""
+    import time
+
+    if method == "spynet":
+        import torch
+
+        torch.set_num_threads(1)
+    start = time.perf_counter()
+    starts, pairs, forward, backward, epe = sim_flows(sim_dir, setting, split, params, method, model)
+    seconds = time.perf_counter() - start
+    save_flow(path, starts, pairs, forward, backward)
+    return path.stat().st_size, len(pairs) + len(backward), epe, seconds
+
+
 def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: Path, model=None,
                  progress: bool = True) -> dict:
     """All splits of one setting with one method into `out` (via `out`.tmp); returns the test metrics."""
     import shutil
-    import time
 
-    import torch
     from joblib import Parallel, delayed
     from tqdm import tqdm
 
@@ -253,23 +266,16 @@ def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: 
         dirs = sim_dirs(Path(sims_root) / split)
         if not dirs:
             raise DataError(f"{Path(sims_root) / split}: no simulations in split {split}")
-
-        def one(sim_dir):
-            start = time.perf_counter()
-            result = sim_flows(sim_dir, setting, split, params, method, model)
-            return sim_dir.name, result, time.perf_counter() - start
-
-        if method == "spynet":  # torch threads do the parallel work
-            torch.set_num_threads(n_jobs)
-            results = (one(d) for d in dirs)
-        else:
-            results = Parallel(n_jobs=n_jobs, return_as="generator")(delayed(one)(d) for d in dirs)
-        for name, (starts, pairs, forward, backward, epe), dt in tqdm(
-                results, total=len(dirs), desc=f"flow {setting}/{method}/{split}", unit="sim", disable=not progress):
-            path = tmp / split / f"{name}.npz"
-            save_flow(path, starts, pairs, forward, backward)
-            sizes.append(path.stat().st_size)
-            pairs_done += len(pairs) + len(backward)
+        # One simulation per worker, saved there: the workers compress in parallel and send back
+        # numbers, not flows. SpyNet runs on one torch thread a worker: a second thread gains it
+        # ~5% on these small frames, a second worker ~1.6x (and the flows are the same bits).
+        jobs = (delayed(_sim_flow_file)(d, tmp / split / f"{d.name}.npz", setting, split, params, method, model)
+                for d in dirs)
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(jobs)
+        for size, pairs, epe, dt in tqdm(results, total=len(dirs), desc=f"flow {setting}/{method}/{split}",
+                                         unit="sim", disable=not progress):
+            sizes.append(size)
+            pairs_done += pairs
             seconds += dt
             if split == "test":
                 totals += epe
@@ -284,44 +290,55 @@ def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: 
     }
 
 
+def _spynet_pairs(sim_dir: Path, firsts: np.ndarray, scale: float, moving_weight: float) -> list[tuple]:
+    """(frame, next frame, true flow, loss weights) at the SpyNet scale for each first frame, both directions."""
+    from pipeline.dataset import load_simulation
+
+    ids = sorted(set(firsts.tolist()) | set((firsts + 1).tolist()))
+    at = {j: k for k, j in enumerate(ids)}
+    sim = load_simulation(sim_dir, frame_ids=ids)
+    centres = sim.positions_px()
+    g = gray(sim.frames)
+    out = []
+    for a in firsts:
+        for src, dst in ((a, a + 1), (a + 1, a)):
+            gt = ground_truth_flow(sim.masks[at[src]], centres[:, src], centres[:, dst])
+            x, y, f, m = g[at[src]], g[at[dst]], gt, (sim.masks[at[src]] > 0).astype(np.float32)
+            if scale != 1.0:  # the frames as spynet_flows resizes them, the truth to match
+                x, y = downscale(np.stack([x, y]), scale)
+                size = x.shape[::-1]
+                f = cv2.resize(f, size, interpolation=cv2.INTER_AREA) * np.float32(scale)
+                m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
+            out.append((x, y, f, 1.0 + (moving_weight - 1.0) * m))
+    return out
+
+
 def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
     """Consecutive-frame pairs from the train splits of grid.settings, both directions, with ground truth.
 
     Returns grayscale-as-RGB images at the SpyNet scale (N, h, w, 3) twice, flows (N, h, w, 2)
     and per-pixel loss weights (N, h, w) that count sphere pixels `moving_weight` times.
     Whole frames: train_spynet crops the fine levels itself (flow.spynet.train.crop).
+    The pairs are drawn here, in order, and read in parallel: the same set for any n_jobs.
     """
+    from joblib import Parallel, delayed
     from tqdm import tqdm
 
-    from pipeline.dataset import load_info, load_simulation, sim_dirs
+    from pipeline.dataset import load_info, sim_dirs
 
     sp = params["flow"]["spynet"]
     tr = sp["train"]
-    scale = float(sp["scale"])
     rng = np.random.default_rng(np.random.SeedSequence([int(params["seed"]), zlib.crc32(b"spynet")]))
-    ones, twos, flows, weights = [], [], [], []
     dirs = [d for s in params["grid"]["settings"] for d in sim_dirs(Path(sims_root) / s / "train")]
     dirs = dirs[: int(tr["max_sims"])] if tr.get("max_sims") else dirs
-    for sim_dir in tqdm(dirs, desc="spynet pairs", unit="sim", disable=not progress):
+    jobs = []
+    for sim_dir in dirs:
         T = int(load_info(sim_dir)["num_frames"])
         firsts = rng.choice(T - 1, size=min(int(tr["pairs_per_sim"]), T - 1), replace=False)
-        ids = sorted(set(firsts.tolist()) | set((firsts + 1).tolist()))
-        at = {j: k for k, j in enumerate(ids)}
-        sim = load_simulation(sim_dir, frame_ids=ids)
-        centres = sim.positions_px()
-        g = gray(sim.frames)
-        for a in firsts:
-            for src, dst in ((a, a + 1), (a + 1, a)):
-                gt = ground_truth_flow(sim.masks[at[src]], centres[:, src], centres[:, dst])
-                x, y, f, m = g[at[src]], g[at[dst]], gt, (sim.masks[at[src]] > 0).astype(np.float32)
-                if scale != 1.0:  # the frames as spynet_flows resizes them, the truth to match
-                    x, y = downscale(np.stack([x, y]), scale)
-                    size = x.shape[::-1]
-                    f = cv2.resize(f, size, interpolation=cv2.INTER_AREA) * np.float32(scale)
-                    m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
-                ones.append(x)
-                twos.append(y)
-                flows.append(f)
-                weights.append(1.0 + (float(tr["moving_weight"]) - 1.0) * m)
+        jobs.append(delayed(_spynet_pairs)(sim_dir, firsts, float(sp["scale"]), float(tr["moving_weight"])))
+    runner = Parallel(n_jobs=int(params["parallel"]["n_jobs"]), return_as="generator")
+    samples = [pair for sim in tqdm(runner(jobs), total=len(jobs), desc="spynet pairs", unit="sim",
+                                    disable=not progress) for pair in sim]
+    ones, twos, flows, weights = (list(x) for x in zip(*samples))
     rgb = lambda xs: np.repeat(np.stack(xs)[..., None], 3, axis=-1)  # noqa: E731
     return rgb(ones), rgb(twos), np.stack(flows).astype(np.float32), np.stack(weights).astype(np.float32)
