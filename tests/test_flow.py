@@ -110,3 +110,31 @@ def test_flow_stage_refuses_a_scale_above_one(tmp_path):
     out = subprocess.run([sys.executable, "-m", "stages.flow", "--setting", "mass", "--flow", "farneback",
                           "--params", str(path)], capture_output=True, text=True)
     assert out.returncode != 0 and "flow.farneback.scale" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_flow_files_are_the_same_for_any_worker_count(params, tmp_path):
+    """Workers compute and save whole simulations, SpyNet on one thread each: the same bytes for any n_jobs."""
+    import torch
+
+    from pipeline.flow import flow_setting
+    from pipeline.generate import generate_setting
+
+    sims = tmp_path / "sims"
+    generate_setting(params, "mass", sims, n_jobs=1, progress=False)
+    torch.manual_seed(0)
+    spynet = SpyNet(levels=int(params["flow"]["spynet"]["levels"])).eval()
+    threads = torch.get_num_threads()
+    try:
+        # SpyNet first: loky restarts a worker whose memory grew 300 MB since its first job (torch's import)
+        for method, model in (("spynet", spynet), ("farneback", None)):
+            runs = []
+            for n_jobs in (1, 2):
+                params["parallel"]["n_jobs"] = n_jobs
+                out = tmp_path / f"{method}-{n_jobs}"
+                metrics = flow_setting(params, "mass", method, sims, out, model, progress=False)
+                del metrics["ms_per_pair"]
+                runs.append((metrics, {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*.npz"))}))
+            assert runs[0] == runs[1]
+            assert len(runs[0][1]) == sum(params["generate"]["sims"].values())
+    finally:
+        torch.set_num_threads(threads)
