@@ -267,8 +267,8 @@ def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: 
         if not dirs:
             raise DataError(f"{Path(sims_root) / split}: no simulations in split {split}")
         # One simulation per worker, saved there: the workers compress in parallel and send back
-        # numbers, not flows. SpyNet runs on one torch thread a worker: a second thread gains it
-        # ~5% on these small frames, a second worker ~1.6x (and the flows are the same bits).
+        # numbers, not flows. SpyNet runs on one torch thread a worker: on these small frames a
+        # second thread gains it nothing, a second worker ~1.6x (and the flows are the same bits).
         jobs = (delayed(_sim_flow_file)(d, tmp / split / f"{d.name}.npz", setting, split, params, method, model)
                 for d in dirs)
         results = Parallel(n_jobs=n_jobs, return_as="generator")(jobs)
@@ -331,6 +331,8 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
     rng = np.random.default_rng(np.random.SeedSequence([int(params["seed"]), zlib.crc32(b"spynet")]))
     dirs = [d for s in params["grid"]["settings"] for d in sim_dirs(Path(sims_root) / s / "train")]
     dirs = dirs[: int(tr["max_sims"])] if tr.get("max_sims") else dirs
+    if not dirs:
+        raise DataError(f"{sims_root}: no train simulations of grid.settings to train SpyNet on")
     jobs = []
     for sim_dir in dirs:
         T = int(load_info(sim_dir)["num_frames"])
@@ -339,6 +341,6 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
     runner = Parallel(n_jobs=int(params["parallel"]["n_jobs"]), return_as="generator")
     samples = [pair for sim in tqdm(runner(jobs), total=len(jobs), desc="spynet pairs", unit="sim",
                                     disable=not progress) for pair in sim]
-    ones, twos, flows, weights = (list(x) for x in zip(*samples))
+    ones, twos, flows, weights = zip(*samples)
     rgb = lambda xs: np.repeat(np.stack(xs)[..., None], 3, axis=-1)  # noqa: E731
     return rgb(ones), rgb(twos), np.stack(flows).astype(np.float32), np.stack(weights).astype(np.float32)

@@ -151,3 +151,15 @@ def test_training_is_deterministic(one_thread):
     other = SpyNet(levels=2)
     train_spynet(other, ones, twos, flows, [3, 3], batch_size=4, lr=1e-3, seed=8, progress=False)
     assert not torch.equal(other.state_dict()["netBasic.1.netBasic.8.weight"], states[0]["netBasic.1.netBasic.8.weight"])
+
+
+def test_train_spynet_without_train_simulations_fails_in_one_line(tmp_path):
+    from tests.conftest import ROOT, run_stage
+
+    for setting in ("mass", "friction", "material", "mass_friction"):
+        (tmp_path / "sims" / setting / "train").mkdir(parents=True)
+    out = run_stage("stages.train_spynet", "--params", str(ROOT / "params.yaml"), "--sims", str(tmp_path / "sims"),
+                    "--out", str(tmp_path / "spynet"), cwd=tmp_path)
+    assert out.returncode == 1 and out.stderr.strip().splitlines() == [
+        f"error: {tmp_path / 'sims'}: no train simulations of grid.settings to train SpyNet on"]
+    assert not (tmp_path / "spynet").exists()
