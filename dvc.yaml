@@ -4,15 +4,25 @@ stages:
   generate:
     matrix:
       setting: ${grid.settings}
-    cmd: python -m stages.generate --setting ${item.setting}
+    cmd: python -m stages generate --setting ${item.setting}
     deps:
       - stages/generate.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/camera.py
+      - pipeline/config.py
+      - pipeline/cpu.py
+      - pipeline/dataset.py
+      - pipeline/errors.py
       - pipeline/generate.py
       - pipeline/physics.py
-      - pipeline/camera.py
       - pipeline/scene.py
-      - pipeline/dataset.py
+      - stages/__init__.py
+      - stages/__main__.py
+      - stages/common.py
+      - stages/paths.py
     params:
+      - cpu
       - seed
       - world
       - camera
@@ -21,13 +31,26 @@ stages:
       - data/sims/${item.setting}
 
   train_spynet:
-    cmd: python -m stages.train_spynet
+    cmd: python -m stages train_spynet
     deps:
       - stages/train_spynet.py
-      - pipeline/spynet.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/camera.py
+      - pipeline/config.py
+      - pipeline/cpu.py
+      - pipeline/dataset.py
+      - pipeline/errors.py
       - pipeline/flow.py
+      - pipeline/physics.py
+      - pipeline/spynet.py
+      - stages/__init__.py
+      - stages/__main__.py
+      - stages/common.py
+      - stages/paths.py
       - data/sims
     params:
+      - cpu
       - seed
       - grid.settings
       - flow.spynet
@@ -38,16 +61,29 @@ stages:
     matrix:
       setting: ${grid.settings}
       flow: ${grid.flows}
-    cmd: python -m stages.flow --setting ${item.setting} --flow ${item.flow}
+    cmd: python -m stages flow --setting ${item.setting} --flow ${item.flow}
     deps:
       - stages/flow.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/camera.py
+      - pipeline/config.py
+      - pipeline/cpu.py
+      - pipeline/dataset.py
+      - pipeline/errors.py
       - pipeline/flow.py
+      - pipeline/physics.py
+      - pipeline/scene.py
       - pipeline/spynet.py
       - pipeline/windows.py
-      - pipeline/dataset.py
+      - stages/__init__.py
+      - stages/__main__.py
+      - stages/common.py
+      - stages/paths.py
       - data/sims/${item.setting}
       - models/spynet   # read by the spynet entries only (a matrix has one deps list)
     params:
+      - cpu
       - seed
       - buffer
       - flow.windows
@@ -63,20 +99,32 @@ stages:
     matrix:
       setting: ${grid.settings}
       flow: ${grid.flows}
-    cmd: python -m stages.proposals --setting ${item.setting} --flow ${item.flow}
+    cmd: python -m stages proposals --setting ${item.setting} --flow ${item.flow}
     deps:
       - stages/proposals.py
-      - pipeline/proposals.py
-      - pipeline/detection.py
-      - pipeline/metrics.py
-      - pipeline/flow.py
-      - pipeline/physics.py
-      - pipeline/dataset.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
       - pipeline/camera.py
+      - pipeline/config.py
+      - pipeline/cpu.py
+      - pipeline/dataset.py
+      - pipeline/detection.py
+      - pipeline/errors.py
+      - pipeline/flow.py
+      - pipeline/metrics.py
+      - pipeline/motion.py
+      - pipeline/physics.py
+      - pipeline/proposals.py
       - pipeline/scene.py
+      - pipeline/spynet.py
+      - stages/__init__.py
+      - stages/__main__.py
+      - stages/common.py
+      - stages/paths.py
       - data/sims/${item.setting}
       - data/flow/${item.setting}/${item.flow}
     params:
+      - cpu
       - buffer.q
       - world
     outs:
@@ -90,20 +138,35 @@ stages:
       setting: ${grid.settings}
       flow: ${grid.flows}
       input: [buffer_flow]
-    cmd: &train_cmd python -m stages.train --setting ${item.setting} --flow ${item.flow} --input ${item.input}
+    cmd: &train_cmd python -m stages train --setting ${item.setting} --flow ${item.flow} --input ${item.input}
     deps: &train_deps
       - stages/train.py
-      - pipeline/training.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/camera.py
       - pipeline/cnn.py
       - pipeline/cnn_inputs.py
-      - pipeline/flow.py
+      - pipeline/config.py
+      - pipeline/cpu.py
       - pipeline/dataset.py
+      - pipeline/errors.py
+      - pipeline/flow.py
+      - pipeline/physics.py
+      - pipeline/scene.py
+      - pipeline/spynet.py
+      - pipeline/training.py
+      - stages/__init__.py
+      - stages/__main__.py
+      - stages/common.py
+      - stages/paths.py
       - data/sims/${item.setting}
       - data/flow/${item.setting}/${item.flow}
       - data/proposals/${item.setting}/${item.flow}
     params: &train_params
+      - cpu
       - seed
       - buffer.q
+      - world
       - train
     outs: &train_outs
       - models/${item.setting}/${item.flow}/${item.input}
@@ -145,29 +208,41 @@ stages:
       flow: ${grid.flows}
       input: [buffer_flow]
     # One stage scores both estimators (ours, the thesis's) on the same windows, with the same CNN.
-    cmd: &evaluate_cmd python -m stages.evaluate --setting ${item.setting} --flow ${item.flow} --input ${item.input}
+    cmd: &evaluate_cmd python -m stages evaluate --setting ${item.setting} --flow ${item.flow} --input ${item.input}
     deps: &evaluate_deps
       - stages/evaluate.py
-      - pipeline/evaluation.py
-      - pipeline/deanimate.py
-      - pipeline/evidence.py
-      - pipeline/proposals.py
-      - pipeline/detection.py
-      - pipeline/physics.py
-      - pipeline/cnn.py
-      - pipeline/precision.py
-      - pipeline/cnn_inputs.py
-      - pipeline/flow.py
-      - pipeline/spynet.py
-      - pipeline/metrics.py
-      - pipeline/windows.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
       - pipeline/camera.py
+      - pipeline/cnn.py
+      - pipeline/cnn_inputs.py
+      - pipeline/config.py
+      - pipeline/cpu.py
       - pipeline/dataset.py
+      - pipeline/deanimate.py
+      - pipeline/detection.py
+      - pipeline/errors.py
+      - pipeline/evaluation.py
+      - pipeline/evidence.py
+      - pipeline/flow.py
+      - pipeline/metrics.py
+      - pipeline/motion.py
+      - pipeline/physics.py
+      - pipeline/precision.py
+      - pipeline/proposals.py
+      - pipeline/scene.py
+      - pipeline/spynet.py
+      - pipeline/windows.py
+      - stages/__init__.py
+      - stages/__main__.py
+      - stages/common.py
+      - stages/paths.py
       - data/sims/${item.setting}
       - models/${item.setting}/${item.flow}/${item.input}
       - models/spynet
       - metrics/flow/${item.setting}/${item.flow}.json
     params: &evaluate_params
+      - cpu
       - seed
       - buffer
       - flow
@@ -210,25 +285,41 @@ stages:
     plots: *evaluate_plots
 
   report:
-    cmd: python -m stages.report
+    cmd: python -m stages report
     deps:
       - stages/report.py
-      - pipeline/report.py
-      - reference/thesis_results.json
-      - pipeline/deanimate.py
-      - pipeline/evidence.py
-      - pipeline/proposals.py
-      - pipeline/detection.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/camera.py
       - pipeline/cnn.py
       - pipeline/cnn_inputs.py
-      - pipeline/precision.py
+      - pipeline/config.py
+      - pipeline/cpu.py
+      - pipeline/deanimate.py
+      - pipeline/detection.py
+      - pipeline/errors.py
+      - pipeline/evaluation.py
+      - pipeline/evidence.py
       - pipeline/flow.py
-      - pipeline/spynet.py
-      - pipeline/physics.py
       - pipeline/generate.py
+      - pipeline/metrics.py
+      - pipeline/motion.py
+      - pipeline/physics.py
+      - pipeline/precision.py
+      - pipeline/proposals.py
+      - pipeline/report.py
+      - pipeline/scene.py
+      - pipeline/spynet.py
+      - stages/__init__.py
+      - stages/__main__.py
+      - stages/common.py
+      - stages/paths.py
+      - reference/thesis_results.json
       - metrics
       - models
     params:
+      - cpu
+      - seed
       - grid
       - buffer
       - generate

@@ -135,7 +135,10 @@ train:
   crop: 128
   size: 48
 evaluate:
-  precision: auto
+  precision: float32
+cpu:
+  isa: avx2
+  threads: 2
 parallel:
   n_jobs: 2
   backend: loky

@@ -23,9 +23,10 @@ from PIL import Image
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.camera import Camera  # noqa: E402
-from pipeline.generate import generate_setting, num_frames  # noqa: E402
+from pipeline.generate import num_frames  # noqa: E402
 from pipeline.physics import p  # noqa: E402
 from pipeline.scene import sample_scene, sim_seed  # noqa: E402
+from stages.generate import generate_setting  # noqa: E402
 from tests.conftest import composed  # noqa: E402
 
 
@@ -70,8 +71,9 @@ def naive_loop(params: dict, sims: int, out: Path) -> int:
 
 
 def ours(params: dict, sims: int, out: Path, n_jobs: int) -> int:
-    params = {**params, "generate": {**params["generate"], "sims": {"train": sims, "val": 0, "test": 0}}}
-    generate_setting(params, "mass", out / f"ours-{n_jobs}", n_jobs=n_jobs, progress=False)
+    params = {**params, "generate": {**params["generate"], "sims": {"train": sims, "val": 0, "test": 0}},
+              "parallel": {**params["parallel"], "n_jobs": n_jobs}}
+    generate_setting(params, "mass", out / f"ours-{n_jobs}", progress=False)
     return sims * num_frames(params)
 
 

@@ -4,8 +4,10 @@ The baseline, measured in the same run on the same windows, is the thesis's esti
 (SimpleBlobDetector, flow backtracking, all four flows of the window) with the same
 CNN; the ratio is ours / thesis. The CNN is an untrained ResNet18 of the default
 input and size (timing does not depend on its weights), so no pipeline run is needed.
+`--isa` pins the arithmetic as the stages do (avx2, the default: what the pipeline scores)
+or not (native); `--precision bfloat16` is the speed option where the CPU has bf16.
 
-    .venv/bin/python benchmarks/inference.py [--sims 4] [--flow farneback]
+    .venv/bin/python benchmarks/inference.py [--sims 4] [--flow farneback] [--isa avx2] [--precision float32]
 """
 
 from __future__ import annotations
@@ -14,27 +16,28 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.camera import Camera  # noqa: E402
-from pipeline.cnn import build_model  # noqa: E402
-from pipeline.deanimate import ESTIMATORS, Deanimator, inference_threads  # noqa: E402
-from pipeline.generate import simulate  # noqa: E402
-from pipeline.scene import label_table  # noqa: E402
-from pipeline.spynet import SpyNet  # noqa: E402
-from tests.conftest import composed  # noqa: E402
+from pipeline.config import load_params  # noqa: E402
+from pipeline.cpu import ISAS, pin  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--sims", type=int, default=4)
-    parser.add_argument("--flow", default="farneback", choices=("farneback", "spynet"))
-    args = parser.parse_args()
-    params = composed()
-    inference_threads(int(params["parallel"]["n_jobs"]))
+def main(args: argparse.Namespace) -> None:
+    import numpy as np
+    import torch
+
+    from pipeline.camera import Camera
+    from pipeline.cnn import build_model
+    from pipeline.deanimate import ESTIMATORS, Deanimator, inference_threads
+    from pipeline.generate import simulate
+    from pipeline.scene import label_table
+    from pipeline.spynet import SpyNet
+    from tests.conftest import composed
+
+    params = composed([f"evaluate.precision={args.precision}", f"cpu.isa={args.isa}"])
+    inference_threads(int(params["cpu"]["threads"]))
     q, future, tr = int(params["buffer"]["q"]), int(params["buffer"]["future"]), params["train"]
     labels = label_table("mass", params["world"])
     meta = {"kind": "buffer_flow", "crop": int(tr["crop"]), "size": int(tr["size"]), "labels": labels}
@@ -52,12 +55,20 @@ def main() -> None:
         parts = [p.timings for p in preds]
         times[est] = {k: 1e3 * float(np.median([p[k] for p in parts])) for k in parts[0]}
         times[est]["total"] = 1e3 * float(np.median([p.elapsed for p in preds]))  # wall: ours overlaps flow and detection
-    print(f"inference, median ms per prediction ({len(windows)} windows, {args.flow}, "
-          f"{torch.get_num_threads()} torch threads, CNN input {tr['size']} px, precision {params['evaluate']['precision']})")
+    print(f"inference, median ms per prediction ({len(windows)} windows, {args.flow}, cpu.isa {args.isa}, "
+          f"{torch.get_num_threads()} torch threads, CNN input {tr['size']} px, precision {args.precision})")
     for est, t in times.items():
         parts = ", ".join(f"{k} {v:.1f}" for k, v in t.items() if k != "total")
         print(f"  {est:7s} {t['total']:7.1f} ms  ({parts})   ratio to thesis {t['total'] / times['thesis']['total']:.2f}")
 
 
 if __name__ == "__main__":
-    main()
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--sims", type=int, default=4)
+    parser.add_argument("--flow", default="farneback", choices=("farneback", "spynet"))
+    parser.add_argument("--isa", default="avx2", choices=ISAS)
+    parser.add_argument("--precision", default="float32", help="float32 or bfloat16 (where the CPU has it)")
+    options = parser.parse_args()
+    # Before numpy, OpenCV and torch load, as `python -m stages` does.
+    pin({**load_params(ROOT / "params.yaml")["cpu"], "isa": options.isa})
+    main(options)

@@ -1,9 +1,10 @@
 """Perception cost at 256x256: milliseconds per flow pair for each method, and per detected frame.
 
 Baselines measured in the same run: Farnebäck on full-size frames for flow (the thesis's) and the
-thesis's SimpleBlobDetector for detection; ratios are against them.
+thesis's SimpleBlobDetector for detection; ratios are against them. `--isa` pins the arithmetic as
+the stages do (avx2, the default) or not (native).
 
-    .venv/bin/python benchmarks/perception.py [--pairs 20]
+    .venv/bin/python benchmarks/perception.py [--pairs 20] [--isa avx2]
 """
 
 from __future__ import annotations
@@ -13,16 +14,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.detection import detect, detect_thesis  # noqa: E402
-from pipeline.flow import farneback, gray, spynet_flows  # noqa: E402
-from pipeline.generate import simulate  # noqa: E402
-from pipeline.spynet import SpyNet  # noqa: E402
-from tests.conftest import composed  # noqa: E402
+from pipeline.config import load_params  # noqa: E402
+from pipeline.cpu import ISAS, pin  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def per_call_ms(fn, items) -> float:
@@ -33,12 +30,17 @@ def per_call_ms(fn, items) -> float:
     return 1e3 * (time.perf_counter() - start) / len(items)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--pairs", type=int, default=20)
-    args = parser.parse_args()
+def main(args: argparse.Namespace) -> None:
+    import numpy as np
+    import torch
+
+    from pipeline.detection import detect, detect_thesis
+    from pipeline.flow import farneback, gray, spynet_flows
+    from pipeline.generate import simulate
+    from pipeline.spynet import SpyNet
+    from tests.conftest import composed
+
     params = composed(["camera.width=256", "camera.height=256"])
-    torch.set_num_threads(int(params["parallel"]["n_jobs"]))
     _, _, frames, _ = simulate(params, "mass", "test", 0)
     g = gray(np.stack(frames))
     pairs = [(g[i], g[i + 1]) for i in range(args.pairs)]
@@ -50,7 +52,7 @@ def main() -> None:
     for s in (1.0, scale):
         rows.append((f"spynet scale {s}", per_call_ms(lambda p: spynet_flows(model, p[0][None], p[1][None], s), pairs)))
     base = rows[0][1]
-    print(f"flow, ms per pair at 256x256 ({args.pairs} pairs, {torch.get_num_threads()} torch threads)")
+    print(f"flow, ms per pair at 256x256 ({args.pairs} pairs, cpu.isa {args.isa}, {torch.get_num_threads()} torch threads)")
     for name, ms in rows:
         print(f"  {name:22s} {ms:8.1f} ms   ratio to farneback at full size (the thesis's) {ms / base:6.2f}")
     thesis = per_call_ms(detect_thesis, list(frames))
@@ -61,4 +63,10 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--pairs", type=int, default=20)
+    parser.add_argument("--isa", default="avx2", choices=ISAS)
+    options = parser.parse_args()
+    # Before numpy, OpenCV and torch load, as `python -m stages` does.
+    pin({**load_params(ROOT / "params.yaml")["cpu"], "isa": options.isa})
+    main(options)

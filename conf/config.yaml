@@ -85,7 +85,13 @@ train:
 
 # De-animating a test window (evaluate, report).
 evaluate:
-  precision: auto       # the CNN and SpyNet at test time; auto: bfloat16 where the CPU has it natively, else float32
+  precision: float32    # the CNN and SpyNet at test time; bfloat16 (faster, needs cpu.isa: native and AVX512-BF16 or AMX)
+
+# The arithmetic of every stage (pipeline/cpu.py): which instruction set numpy, OpenCV, OpenBLAS, MKL and
+# torch may use, and torch's threads. avx2: the same bits on any x86-64 CPU with AVX2; native: this CPU's.
+cpu:
+  isa: avx2
+  threads: 2
 
 # Local workers (joblib). Output is identical for any n_jobs.
 parallel:

@@ -6,6 +6,7 @@ import torch
 from torch import nn
 from torchvision.models import resnet18
 
+from pipeline.atomic import atomic_file
 from pipeline.errors import DataError
 
 
@@ -37,10 +38,8 @@ def save_checkpoint(path, model: nn.Module, meta: dict) -> None:
     round trip: pickle records which of its objects are shared (one colour list for every label, or a
     copy each), so equal metas built two ways gave two different files."""
     import json
-    import os
-    tmp = str(path) + ".tmp"
-    torch.save({"state_dict": model.state_dict(), **json.loads(json.dumps(meta))}, tmp)
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        torch.save({"state_dict": model.state_dict(), **json.loads(json.dumps(meta))}, tmp)
 
 
 def load_checkpoint(path, setting: str, kind: str) -> tuple[nn.Module, dict]:

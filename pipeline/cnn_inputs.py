@@ -16,13 +16,12 @@ stay readable. crop = 0 uses the full frame, as the thesis did.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
-import pandas as pd
 
 INPUTS = ("buffer_flow", "flow", "buffer")
+MAIN_INPUT = INPUTS[0]  # the thesis's input: every setting and flow method is evaluated with it
 FULL_FRAME = "-fullframe"  # an input name's suffix: the full frame resized, not a crop (the crop's cost)
 
 
@@ -113,23 +112,3 @@ def proposal_input(frames: list[np.ndarray], flows: list[np.ndarray], circles: n
             out[c:c + channels, a0 // by * oy:a1 // by * oy, b0 // bx * ox:b1 // bx * ox] = part.transpose(2, 0, 1)
         c += channels
     return out
-
-
-def sim_inputs(sim_dir: Path, flow_path: Path, rows: pd.DataFrame, q: int, kind: str, crop: int, size: int):
-    """Network inputs and labels of one simulation's matched proposals, in (window, proposal) order."""
-    from pipeline.dataset import load_simulation
-    from pipeline.flow import FlowFile
-
-    rows = rows.sort_values(["window", "proposal", "frame"])
-    ids = sorted(set(rows["frame"].tolist()))
-    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
-    frames = dict(zip(ids, sim.frames))
-    flows = FlowFile(flow_path) if kind != "buffer" else None
-    xs, ys = [], []
-    for (t, _), group in rows.groupby(["window", "proposal"], sort=True):
-        circles = group[["x", "y", "r"]].to_numpy()
-        buf = [frames[int(t) + 1 + i] for i in range(q)]
-        fl = [flows.forward(int(t) + 1 + i) for i in range(q - 1)] if flows else []
-        xs.append(proposal_input(buf, fl, circles, kind, crop, size))
-        ys.append(sim.balls[int(group["gt_ball"].iloc[0])].label)
-    return xs, ys

@@ -11,7 +11,22 @@ from pipeline.errors import ConfigError
 PARAMS_FILE = Path("params.yaml")
 
 
-def load_params(path: Path | str = PARAMS_FILE) -> dict:
+class Params(dict):
+    """params.yaml as nested dicts in which a missing key raises ConfigError naming its dotted path.
+
+    A stage runs with exactly the params dvc.yaml declares for it (tests/test_dvc_deps.py), so reading
+    an undeclared key fails in one line that names it, in a joblib worker as anywhere.
+    """
+
+    def __init__(self, data: dict, prefix: str = ""):
+        super().__init__((k, Params(v, f"{prefix}{k}.") if isinstance(v, dict) else v) for k, v in data.items())
+        self.prefix = prefix
+
+    def __missing__(self, key):
+        raise ConfigError(f"{self.prefix}{key}: missing from params")
+
+
+def load_params(path: Path | str = PARAMS_FILE) -> Params:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: params file is missing")
@@ -21,7 +36,7 @@ def load_params(path: Path | str = PARAMS_FILE) -> dict:
         raise ConfigError(f"{path}: not valid YAML ({exc})".replace("\n", " ")) from None
     if not isinstance(params, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
-    return params
+    return Params(params)
 
 
 def get(params: dict, dotted: str):

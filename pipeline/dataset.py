@@ -1,6 +1,6 @@
 """Simulation folders on disk: write one, load and validate one.
 
-    data/sims/<setting>/<split>/sim-NNNNN/
+    sim-NNNNN/         one simulation (the stages keep them in data/sims/<setting>/<split>/)
         info.json          fps, sizes, dynamics, camera block, per-ball intrinsics ("0", "1", ...)
         ball-<i>.csv       one row per frame: timestep + physics.STATE_COLUMNS (SI, world frame)
         timestep-<j>.png   RGB frame j (j from 0)
@@ -10,8 +10,6 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +17,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from pipeline.atomic import atomic_dir
 from pipeline.camera import Camera
 from pipeline.errors import DataError
 from pipeline.physics import STATE_COLUMNS, Ball
@@ -56,24 +55,17 @@ def read_png(path: Path, color: bool) -> np.ndarray:
 
 
 def write_simulation(folder: Path, info: dict, states: np.ndarray, frames, masks) -> None:
-    """Write a simulation folder atomically: into a temporary sibling, then rename."""
-    folder = Path(folder)
-    tmp = folder.with_name(folder.name + ".tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    (tmp / "info.json").write_text(json.dumps(info, indent=2))
-    steps = np.arange(states.shape[1])
-    for i, ball_states in enumerate(states):
-        table = pd.DataFrame(ball_states, columns=STATE_COLUMNS)
-        table.insert(0, "timestep", steps)
-        table.to_csv(tmp / f"ball-{i}.csv", index=False, float_format="%.17g")
-    for j, (frame, mask) in enumerate(zip(frames, masks)):
-        write_png(tmp / f"timestep-{j}.png", frame)
-        write_png(tmp / f"mask-{j}.png", mask)
-    if folder.exists():
-        shutil.rmtree(folder)
-    os.replace(tmp, folder)
+    """Write a simulation folder whole or not at all."""
+    with atomic_dir(folder) as tmp:
+        (tmp / "info.json").write_text(json.dumps(info, indent=2))
+        steps = np.arange(states.shape[1])
+        for i, ball_states in enumerate(states):
+            table = pd.DataFrame(ball_states, columns=STATE_COLUMNS)
+            table.insert(0, "timestep", steps)
+            table.to_csv(tmp / f"ball-{i}.csv", index=False, float_format="%.17g")
+        for j, (frame, mask) in enumerate(zip(frames, masks)):
+            write_png(tmp / f"timestep-{j}.png", frame)
+            write_png(tmp / f"mask-{j}.png", mask)
 
 
 @dataclass

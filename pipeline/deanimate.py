@@ -31,7 +31,8 @@ from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import for_inference
-from pipeline.proposals import Replay, window_proposals
+from pipeline.motion import Replay
+from pipeline.proposals import window_proposals
 
 ESTIMATORS = ("ours", "thesis")
 

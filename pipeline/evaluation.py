@@ -1,4 +1,4 @@
-"""Scoring de-animation on the test split: detection, labels, reconstruction, future error, time.
+"""Scoring de-animation: detection, labels, reconstruction, future error, time.
 
 Errors follow the thesis: mean L1 of (x, y) in pixels (eq. 4.16) and of velocity in
 pixels per frame (eq. 4.19) over matched spheres, at each future step 1..future;
@@ -12,17 +12,10 @@ the size and the colour).
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-from tqdm import tqdm
 
-from pipeline.dataset import load_info, load_simulation, sim_dirs
-from pipeline.deanimate import Deanimator
-from pipeline.errors import DataError
-from pipeline.metrics import DetectionTally, mean_sd, recon_mse
+from pipeline.metrics import DetectionTally, mean_l1, mean_sd, recon_mse
 from pipeline.physics import rolling_spin
-from pipeline.windows import window_starts
 
 REPORT_STEPS = (1, 5, 10, 20)
 REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels")
@@ -40,8 +33,8 @@ class StepErrors:
         pos = camera.project(states_pred[..., 0:3])  # (steps+1, N, 2)
         vel = camera.velocity_to_pixels(states_pred[..., 0:3], states_pred[..., 7:10], fps)
         for w in range(1, len(self.pos)):
-            self.pos[w] += np.abs(pos[w] - pos_true[:, w]).sum(axis=1).tolist()
-            self.vel[w] += np.abs(vel[w] - vel_true[:, w]).sum(axis=1).tolist()
+            self.pos[w] += mean_l1(pos[w], pos_true[:, w]).tolist()
+            self.vel[w] += mean_l1(vel[w], vel_true[:, w]).tolist()
 
     def summary(self, steps=None) -> dict:
         steps = steps or range(1, len(self.pos))
@@ -86,60 +79,41 @@ class Score:
         }
 
 
-def evaluate(params: dict, setting: str, deanimators: dict[str, Deanimator], sims_root: Path,
-             progress: bool = True) -> dict[str, tuple[dict, list]]:
-    """{estimator: (metrics dict, per-step rows for the plots)} over the test windows of one setting."""
-    q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
-    scores = {name: Score(future) for name in deanimators}
+def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict, t: int, q: int, future: int) -> None:
+    """Every estimator de-animates the window of `sim` (a pipeline.dataset.Simulation) that starts at t, from
+    its raw frames (index -> RGB), and is scored against the truth; the reference rollouts beside it."""
+    cam, fps, last = sim.camera, sim.fps, t + q
+    pos_px, vel_px = sim.positions_px(), sim.velocities_px()
+    radii = np.array([b.radius for b in sim.balls])
+    radii_px = cam.sphere_radius_px(radii[:, None], sim.states[:, :, 2])
+    buffer = [frames[t + 1 + i] for i in range(q)]
+    future_px = slice(last, last + future + 1)
+    true = sim.states[:, last]
+    exact = (true[:, 0:3], true[:, 7:10], true[:, 10:13], true[:, 3:7])
+    flat = np.column_stack([true[:, 0:2], radii])
+    linear = (flat, true[:, 7:10] * [1, 1, 0], rolling_spin(true[:, 7:10] * [1, 1, 0], radii), None)
     first = next(iter(deanimators.values()))
-    dirs = sim_dirs(sims_root)
-    cam = None
-    for sim_dir in tqdm(dirs, desc=f"evaluate {setting}", unit="sim", disable=not progress):
-        info = load_info(sim_dir)
-        starts = window_starts(params["seed"], setting, "test", int(info["index"]),
-                               int(params["flow"]["windows"]["test"]), int(info["num_frames"]), q, future)
-        ids = sorted({int(t) + 1 + i for t in starts for i in range(q)})  # the buffers (t+q: the reconstruction)
-        sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
-        frames = dict(zip(ids, sim.frames))
-        cam, fps = sim.camera, sim.fps
-        pos_px, vel_px = sim.positions_px(), sim.velocities_px()
-        radii = np.array([b.radius for b in sim.balls])
-        radii_px = cam.sphere_radius_px(radii[:, None], sim.states[:, :, 2])
-        for t in map(int, starts):
-            last = t + q
-            buffer = [frames[t + 1 + i] for i in range(q)]
-            future_px = slice(last, last + future + 1)
-            true = sim.states[:, last]
-            exact = (true[:, 0:3], true[:, 7:10], true[:, 10:13], true[:, 3:7])
-            flat = np.column_stack([true[:, 0:2], radii])
-            linear = (flat, true[:, 7:10] * [1, 1, 0], rolling_spin(true[:, 7:10] * [1, 1, 0], radii), None)
-            shared = {ref: first.rollout(sim.balls, *start[:3], future, orientations=start[3])[0]  # estimator-free
-                      for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
-            for name, deanimator in deanimators.items():
-                score = scores[name]
-                if not score.timings:  # warm-up: first calls allocate (oneDNN, OpenCV); time the steady state
-                    deanimator.predict(buffer, future)
-                pred = deanimator.predict(buffer, future)
-                score.timings.append(pred.timings)
-                score.elapsed.append(pred.elapsed)
-                pairs = score.tally.add(np.column_stack([pos_px[:, last], radii_px[:, last]]), pred.circles[-1])
-                if pairs:
-                    g = np.array([p[0] for p in pairs])
-                    k = np.array([p[1] for p in pairs])
-                    score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px])
-                    true_labels = np.array([sim.balls[i].label for i in g])
-                    score.label_hits += (pred.labels[k] == true_labels).tolist()
-                    score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
-                score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
-
-                predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
-                relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b
-                              for i, b in enumerate(sim.balls)]
-                rolled = {**shared, "gt_state_cnn_labels": first.rollout(relabelled, *exact[:3], future,
-                                                                          orientations=exact[3])[0]}
-                for ref, states in rolled.items():
-                    score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px])
-    if cam is None or not scores[next(iter(scores))].timings:
-        raise DataError(f"{sims_root}: no test windows to evaluate")
-    mm_per_px = 1000.0 / cam.pixels_per_metre
-    return {name: (score.metrics(mm_per_px), score.errors.rows()) for name, score in scores.items()}
+    shared = {ref: first.rollout(sim.balls, *start[:3], future, orientations=start[3])[0]  # estimator-free
+              for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
+    for name, deanimator in deanimators.items():
+        score = scores[name]
+        if not score.timings:  # warm-up: first calls allocate (oneDNN, OpenCV); time the steady state
+            deanimator.predict(buffer, future)
+        pred = deanimator.predict(buffer, future)
+        score.timings.append(pred.timings)
+        score.elapsed.append(pred.elapsed)
+        pairs = score.tally.add(np.column_stack([pos_px[:, last], radii_px[:, last]]), pred.circles[-1])
+        if pairs:
+            g = np.array([p[0] for p in pairs])
+            k = np.array([p[1] for p in pairs])
+            score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px])
+            true_labels = np.array([sim.balls[i].label for i in g])
+            score.label_hits += (pred.labels[k] == true_labels).tolist()
+            score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
+        score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
+        predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
+        relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b for i, b in enumerate(sim.balls)]
+        rolled = {**shared, "gt_state_cnn_labels": first.rollout(relabelled, *exact[:3], future,
+                                                                  orientations=exact[3])[0]}
+        for ref, states in rolled.items():
+            score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px])

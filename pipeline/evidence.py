@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from pipeline.proposals import SMOOTH, buffer_motion
+from pipeline.motion import SMOOTH, buffer_motion
 
 # The motion (friction_likelihood): second differences of the buffer centres, px/frame^2.
 ACCEL_SD = 0.1       # the noise of a second difference of centres good to ~0.04 px

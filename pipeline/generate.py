@@ -1,19 +1,12 @@
-"""Simulate and render one simulation; generate whole splits in parallel (joblib)."""
+"""Simulate and render one simulation from its own seed."""
 
 from __future__ import annotations
 
-import os
-import shutil
-from pathlib import Path
-
 import numpy as np
-from joblib import Parallel, delayed
-from tqdm import tqdm
 
 from pipeline.camera import Camera
-from pipeline.dataset import sim_name, write_simulation
 from pipeline.physics import World, rolling_spin
-from pipeline.scene import SPLITS, check_placement, check_setting, sample_scene, sim_seed
+from pipeline.scene import sample_scene, sim_seed
 
 
 def num_frames(params: dict) -> int:
@@ -61,32 +54,3 @@ def simulate(params: dict, setting: str, split: str, index: int):
     for i, ball in enumerate(balls):
         info[str(i)] = ball.to_json()
     return info, states, frames, masks
-
-
-def _write_one(params: dict, setting: str, split: str, index: int, out: Path) -> None:
-    info, states, frames, masks = simulate(params, setting, split, index)
-    write_simulation(out / split / sim_name(index), info, states, frames, masks)
-
-
-def generate_setting(params: dict, setting: str, out: Path | str, n_jobs: int | None = None,
-                     progress: bool = True) -> None:
-    """All splits of one setting into `out` (written to `out`.tmp, renamed into place at the end)."""
-    check_setting(setting)
-    gen = params["generate"]
-    check_placement(setting, params["world"], int(gen["num_balls"]))
-    out = Path(out)
-    tmp = out.with_name(out.name + ".tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    jobs = [(split, i) for split in SPLITS for i in range(int(gen["sims"][split]))]
-    for split in SPLITS:
-        (tmp / split).mkdir(parents=True)
-    n_jobs = int(params["parallel"]["n_jobs"]) if n_jobs is None else n_jobs
-    tasks = (delayed(_write_one)(params, setting, split, i, tmp) for split, i in jobs)
-    runner = Parallel(n_jobs=n_jobs, backend=params["parallel"].get("backend", "loky"), return_as="generator")
-    for _ in tqdm(runner(tasks), total=len(jobs), desc=f"generate {setting}", unit="sim", disable=not progress):
-        pass
-    if out.exists():
-        shutil.rmtree(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(tmp, out)

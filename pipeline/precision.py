@@ -1,26 +1,47 @@
-"""The arithmetic the networks run in at test time (evaluate, report; training stays float32).
+"""The arithmetic the networks run in at test time (evaluate, report, benchmarks; training stays float32).
 
-bfloat16 on a CPU with native bf16 (AVX512-BF16 / AMX, oneDNN, channels-last) runs our
-ResNet18 ~1.7x and SpyNet ~3.4x faster than float32; on one without it bf16 is emulated
-and slower, so `auto` picks it only where it is native. A network of convolutions, pooling
-and linear layers alone (the ResNet) can also hold its bf16 weights in oneDNN's own layout
-(`prepacked`), reordered once rather than on every call: another ~1.5x on our ResNet18.
+float32 is what the pipeline scores: the same bits on any CPU under the `cpu` pins. bfloat16 is a speed
+option where the CPU computes it natively (AVX512-BF16 / AMX, oneDNN, channels-last): our ResNet18
+~1.7x and SpyNet ~3.4x faster than float32 there, the CNN's label changed on 1 of 1920 test
+proposals and SpyNet's flows moved by 0.05 px; elsewhere it would be emulated (slower) or refused by
+oneDNN, so it is refused before any work. A network of convolutions, pooling and linear layers alone
+(the ResNet) can also hold its bf16 weights in oneDNN's own layout (`prepacked`), reordered once
+rather than on every call: another ~1.5x on our ResNet18.
 """
 
 from __future__ import annotations
 
+import os
+
 import torch
 from torch import nn
 
-PRECISIONS = ("auto", "float32", "bfloat16")
+from pipeline.errors import ConfigError
+
+PRECISIONS = ("float32", "bfloat16")
+NO_BF16_ISAS = ("SSE41", "AVX", "AVX2", "AVX2_VNNI", "AVX512_CORE", "AVX512_CORE_VNNI")  # oneDNN caps below bf16
+
+
+def bf16_missing() -> str | None:
+    """Why bfloat16 cannot run natively here, or None where it can."""
+    if not (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()):
+        return "this CPU has neither AVX512-BF16 nor AMX"
+    cap = os.environ.get("ONEDNN_MAX_CPU_ISA", "ALL").upper()
+    if cap in NO_BF16_ISAS:
+        return f"oneDNN is capped at {cap} (cpu.isa: avx2 pins the arithmetic; cpu.isa: native lifts it)"
+    return None
 
 
 def inference_dtype(precision: str) -> torch.dtype:
-    from pipeline.errors import ConfigError
+    """The dtype of `evaluate.precision`; ConfigError for an unknown one or bfloat16 where it is not native."""
     if precision not in PRECISIONS:
         raise ConfigError(f"evaluate.precision: {precision!r}; expected one of {', '.join(PRECISIONS)}")
-    native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()  # not emulated
-    return torch.bfloat16 if precision == "bfloat16" or (precision == "auto" and native) else torch.float32
+    if precision == "float32":
+        return torch.float32
+    missing = bf16_missing()
+    if missing:
+        raise ConfigError(f"evaluate.precision: bfloat16 needs native bf16 arithmetic, and {missing}")
+    return torch.bfloat16
 
 
 class Cast(nn.Module):

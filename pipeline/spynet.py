@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -30,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
+from pipeline.atomic import atomic_file
 from pipeline.errors import DataError
 
 MEAN = (0.485, 0.456, 0.406)
@@ -157,6 +159,26 @@ def load_weights(model: SpyNet, source: str | os.PathLike) -> SpyNet:
     return model
 
 
+def save_checkpoint(path: Path | str, model: SpyNet, scale: float) -> None:
+    """The weights, their level count and the frame scale they were trained at, written whole or not at all."""
+    with atomic_file(path) as tmp:
+        torch.save({"state_dict": model.state_dict(), "levels": model.levels, "scale": float(scale)}, tmp)
+
+
+def load_checkpoint(path: Path | str) -> SpyNet:
+    """A SpyNet written by save_checkpoint, in eval mode; a missing or unreadable file raises DataError."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: SpyNet model is missing (run the train_spynet stage)")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        model = SpyNet(levels=int(ckpt["levels"]))
+        model.load_state_dict(ckpt["state_dict"])
+    except Exception as exc:  # unpickling, key and shape errors all mean a bad checkpoint
+        raise DataError(f"{path}: not a SpyNet checkpoint ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    return model.eval()
+
+
 def _images(frames: np.ndarray, device: torch.device) -> torch.Tensor:
     """uint8 (N, H, W, 3) RGB -> float (N, 3, H, W) in [0, 1]."""
     return torch.from_numpy(np.ascontiguousarray(frames)).to(device).permute(0, 3, 1, 2).float() / 255.0
@@ -179,6 +201,33 @@ def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_si
             flow = model(_images(frames1[i:i + batch_size], device), _images(frames2[i:i + batch_size], device))
             out[i:i + batch_size] = flow.permute(0, 2, 3, 1).cpu().numpy()
     return out
+
+
+def _level_batch(model: SpyNet, k: int, images1, images2, flows, weights, idx, device, crop: int, gen):
+    """Level k's training inputs for the pairs idx: image 1, image 2 warped by the coarser levels' flow
+    (upsampled), that flow, the truth at level k's scale and the loss weights, cut to a random crop
+    of `crop` pixels where the level is larger."""
+    scale = 2 ** (model.levels - 1 - k)
+    ones = model.pyramid(_images(images1[idx], device), top=k)
+    twos = model.pyramid(_images(images2[idx], device), top=k)
+    with torch.no_grad():
+        coarse = model.coarse_to_fine(ones[:k], twos[:k])
+        size = ones[k].shape[2:]
+        up = (ones[k].new_zeros(len(idx), 2, *size) if coarse is None else
+              F.interpolate(coarse, size=size, mode="bilinear", align_corners=True) * 2.0)
+        warped = backward_warp(twos[k], up)
+    target = torch.from_numpy(flows[idx]).to(device).permute(0, 3, 1, 2).float()
+    target = F.avg_pool2d(target, scale) / scale if scale > 1 else target
+    wt = None
+    if weights is not None:
+        wt = torch.from_numpy(weights[idx]).to(device).float()[:, None]
+        wt = F.avg_pool2d(wt, scale) if scale > 1 else wt
+    parts = [ones[k], warped, up, target, wt]
+    if crop and max(size) > crop:
+        y0 = int(torch.randint(size[0] - crop + 1, (1,), generator=gen))
+        x0 = int(torch.randint(size[1] - crop + 1, (1,), generator=gen))
+        parts = [None if t is None else t[:, :, y0:y0 + crop, x0:x0 + crop] for t in parts]
+    return parts
 
 
 def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows: np.ndarray,
@@ -218,7 +267,6 @@ def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows:
     history: list[float] = []
     model.train()
     for k, iterations in enumerate(levels_iterations):
-        scale = 2 ** (model.levels - 1 - k)
         if warm_start and k > 0 and iterations > 0:
             model.netBasic[k].load_state_dict(model.netBasic[k - 1].state_dict())
         model.requires_grad_(False)
@@ -226,28 +274,9 @@ def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows:
         optimiser = torch.optim.Adam(basic.parameters(), lr=lr)
         for _ in tqdm(range(iterations), desc=f"spynet level {k}", disable=not progress):
             idx = torch.randint(n, (batch_size,), generator=gen).numpy()
-            ones = model.pyramid(_images(images1[idx], device), top=k)
-            twos = model.pyramid(_images(images2[idx], device), top=k)
-            with torch.no_grad():
-                coarse = model.coarse_to_fine(ones[:k], twos[:k])
-                size = ones[k].shape[2:]
-                up = (ones[k].new_zeros(batch_size, 2, *size) if coarse is None else
-                      F.interpolate(coarse, size=size, mode="bilinear", align_corners=True) * 2.0)
-                warped = backward_warp(twos[k], up)
-            target = torch.from_numpy(flows[idx]).to(device).permute(0, 3, 1, 2).float()
-            target = F.avg_pool2d(target, scale) / scale if scale > 1 else target
-            wt = None
-            if weights is not None:
-                wt = torch.from_numpy(weights[idx]).to(device).float()[:, None]
-                wt = F.avg_pool2d(wt, scale) if scale > 1 else wt
-            one, parts = ones[k], [warped, up, target, wt]
-            if crop and max(size) > crop:
-                y0 = int(torch.randint(size[0] - crop + 1, (1,), generator=gen))
-                x0 = int(torch.randint(size[1] - crop + 1, (1,), generator=gen))
-                cut = lambda t: None if t is None else t[:, :, y0:y0 + crop, x0:x0 + crop]  # noqa: E731
-                one, parts = cut(one), [cut(t) for t in parts]
-            warped, up, target, wt = parts
-            pred = up + model.netBasic[k](torch.cat([one, warped, up], dim=1))
+            one, warped, up, target, wt = _level_batch(model, k, images1, images2, flows, weights, idx, device,
+                                                       crop, gen)
+            pred = up + basic(torch.cat([one, warped, up], dim=1))
             epe = torch.sqrt(((pred - target) ** 2).sum(dim=1) + 1e-8)  # eps: finite gradient at 0
             loss = epe.mean() if wt is None else (wt[:, 0] * epe).sum() / wt.sum().clamp_min(1e-8)
             optimiser.zero_grad()
@@ -257,11 +286,3 @@ def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows:
     model.requires_grad_(True)
     model.eval()
     return history
-
-
-def endpoint_error(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> float:
-    """Mean end-point error (pixels) over (..., 2) flows, inside a boolean mask if given (nan if empty)."""
-    epe = np.linalg.norm(np.asarray(pred, np.float64) - np.asarray(gt, np.float64), axis=-1)
-    if mask is not None:
-        epe = epe[np.asarray(mask, bool)]
-    return float(epe.mean()) if epe.size else float("nan")

@@ -1,51 +1,12 @@
-"""Training the label classifier: data set from proposals, the thesis's SGD regime, DVCLive logs."""
+"""Training the label classifier: the thesis's SGD regime, the square's symmetries, DVCLive logs."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-import pandas as pd
 import torch
 from torch import nn
 
 from pipeline.cnn import build_model
-from pipeline.cnn_inputs import sim_inputs
-from pipeline.errors import DataError
-
-
-def read_proposals(path: Path | str, detector: str) -> pd.DataFrame:
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: missing")
-    try:
-        table = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise DataError(f"{path}: corrupt parquet ({type(exc).__name__})") from None
-    return table[table["detector"] == detector]
-
-
-def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, tr: dict, progress: bool = True):
-    """(inputs (N, C, S, S) float32, labels (N,) int64) of the matched `ours` proposals of a split."""
-    from joblib import Parallel, delayed
-    from tqdm import tqdm
-
-    q = int(params["buffer"]["q"])
-    table = read_proposals(Path("data/proposals") / setting / flow / f"{split}.parquet", "ours")
-    table = table[table["gt_ball"] >= 0]
-    if table.empty:
-        raise DataError(f"data/proposals/{setting}/{flow}/{split}.parquet: no matched proposals to train on")
-    sims = Path("data/sims") / setting / split
-    flows = Path("data/flow") / setting / flow / split
-    groups = list(table.groupby("sim", sort=True))
-    jobs = (delayed(sim_inputs)(sims / f"sim-{s:05d}", flows / f"sim-{s:05d}.npz", g, q, kind,
-                                int(tr["crop"]), int(tr["size"])) for s, g in groups)
-    xs, ys = [], []
-    runner = Parallel(n_jobs=int(params["parallel"]["n_jobs"]), return_as="generator")
-    for x, y in tqdm(runner(jobs), total=len(groups), desc=f"inputs {split}", unit="sim", disable=not progress):
-        xs += x
-        ys += y
-    return np.stack(xs).astype(np.float32), np.asarray(ys, dtype=np.int64)
 
 
 def evaluate_accuracy(model: nn.Module, x: np.ndarray, y: np.ndarray, batch: int = 64) -> tuple[float, float]:
@@ -100,7 +61,7 @@ def train_classifier(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarra
             model.train()
             idx = torch.randint(len(x), (batch,), generator=gen)
             inputs = xt[idx]
-            if tr.get("augment"):
+            if tr["augment"]:
                 inputs = dihedral(inputs, int(torch.randint(8, (1,), generator=gen)), list(flows))
             logits = model(inputs)
             loss = nn.functional.cross_entropy(logits, yt[idx])

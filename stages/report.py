@@ -1,70 +1,89 @@
 """DVC stage `report`: reports/README.md (the thesis's tables beside ours) and reports/figures/."""
 
-import argparse
-import os
-import shutil
+from __future__ import annotations
+
+import copy
+import csv
+import json
 from pathlib import Path
 
-import torch
+import numpy as np
 
+from pipeline.atomic import atomic_dir
 from pipeline.camera import Camera
 from pipeline.cnn import load_checkpoint
-from pipeline.config import load_params
+from pipeline.cnn_inputs import MAIN_INPUT
 from pipeline.deanimate import Deanimator
-from pipeline.flow import load_spynet
-from pipeline.report import (Results, animation, error_figure, markdown, qualitative_figure, showcase,
-                             worse_than_baseline, worse_than_thesis)
-from stages._cli import run
+from pipeline.evaluation import REPORT_STEPS
+from pipeline.generate import simulate
+from pipeline.precision import inference_dtype
+from pipeline.report import animation, document, error_figure, qualitative_figure
+from pipeline.spynet import load_checkpoint as load_spynet
+from stages import paths
+from stages.common import stage_args
 
-STEPS = (1, 5, 10, 20)
+def load_json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--out", default="reports")
-    args = parser.parse_args()
-    params = load_params(args.params)
-    torch.set_num_threads(int(params["parallel"]["n_jobs"]))
-    out = Path(args.out)
-    tmp = out.with_name(out.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / "figures").mkdir(parents=True)
-    res = Results(Path("metrics"))
-    error_figure(params, res, "position", "position error (px)", tmp / "figures" / "position_error.png")
-    error_figure(params, res, "velocity", "velocity error (px/frame)", tmp / "figures" / "velocity_error.png")
+class Results:
+    """What the evaluate, proposals and flow stages wrote under metrics/, by key (None where absent)."""
 
-    flow = params["grid"]["flows"][0]
-    spynet = load_spynet("models/spynet/model.pt") if flow == "spynet" else None
+    def __init__(self, root: Path = paths.METRICS):
+        self.root = Path(root)
+
+    def eval(self, setting, flow, kind=MAIN_INPUT, estimator="ours") -> dict | None:
+        return load_json(paths.evaluation(setting, flow, kind, estimator, root=self.root))
+
+    def proposals(self, setting, flow) -> dict | None:
+        return load_json(paths.proposal_metrics(setting, flow, root=self.root))
+
+    def flow(self, setting, flow) -> dict | None:
+        return load_json(paths.flow_metrics(setting, flow, root=self.root))
+
+    def steps(self, setting, flow, kind=MAIN_INPUT, estimator="ours") -> list[dict]:
+        path = paths.evaluation(setting, flow, kind, estimator, "_steps.csv", root=self.root)
+        if not path.is_file():
+            return []
+        with open(path) as fh:
+            return [{k: float(v) if v not in ("", "None") else np.nan for k, v in row.items()}
+                    for row in csv.DictReader(fh)]
+
+
+def showcase(params: dict, setting: str, deanimator_for, num_balls: int = 7, start: int = 4):
+    """A fresh n-sphere test scene de-animated by our method: (actual frames, predicted frames) t+q .. t+q+future."""
+    p = copy.deepcopy(params)
+    p["generate"]["num_balls"] = num_balls
+    info, states, frames, masks = simulate(p, setting, "showcase", 0)
+    q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
+    deanimator = deanimator_for(info)
+    pred = deanimator.predict([frames[start + 1 + i] for i in range(q)], future)
+    rendered = deanimator.render(pred, list(range(future + 1)))
+    last = start + q
+    return [frames[last + k] for k in range(future + 1)], [rendered[k] for k in range(future + 1)]
+
+
+def figures(params: dict, res: Results, flow: str, out: Path) -> None:
+    """Figs 5.1-5.3 and one animation per setting, our estimator with the grid's first flow method."""
+    error_figure(params, res, "position", "position error (px)", out / "position_error.png")
+    error_figure(params, res, "velocity", "velocity error (px/frame)", out / "velocity_error.png")
+    spynet = load_spynet(paths.SPYNET) if flow == "spynet" else None
     panels = {}
     for setting in params["grid"]["settings"]:
-        cnn, meta = load_checkpoint(Path("models") / setting / flow / "buffer_flow" / "model.pt", setting, "buffer_flow")
+        cnn, meta = load_checkpoint(paths.model(setting, flow, MAIN_INPUT), setting, MAIN_INPUT)
         make = lambda info: Deanimator(cnn, meta, params, Camera.from_json(info["camera"]), int(info["fps"]),  # noqa: E731
                                        flow, "ours", spynet)
         actual, predicted = showcase(params, setting, make)
         panels[setting] = (actual, predicted)
-        animation(actual, predicted, tmp / "figures" / f"rollout_{setting}.gif", int(params["generate"]["fps"]))
-    qualitative_figure(panels, STEPS, tmp / "figures" / "qualitative.png")
-
-    text = markdown(params, res)
-    figures = ["", "## Figures", "",
-               "Position and velocity error against the future step, ± SD over spheres (Figs 5.1, 5.2):", "",
-               "![position error](figures/position_error.png)", "", "![velocity error](figures/velocity_error.png)", "",
-               f"Actual and predicted frames at t+q+{', '.join(map(str, STEPS))} for a fresh 7-sphere test scene per "
-               f"setting, our estimator with {flow} flow (Fig 5.3):", "", "![qualitative](figures/qualitative.png)", "",
-               "Animations (actual | predicted, 20 future frames): " +
-               ", ".join(f"[{s}](figures/rollout_{s}.gif)" for s in params["grid"]["settings"]), ""]
-    worse = worse_than_thesis(params, res)
-    notes = ["## Still worse than the thesis", ""] + ([f"- {w}" for w in worse] or ["- nothing in these tables."]) + [""]
-    behind = worse_than_baseline(params, res)
-    notes += ["## Where our estimator trails the thesis's estimator in this run", "",
-              "Same windows, same CNN, every evaluated row of the grid.", ""]
-    notes += [f"- {w}" for w in behind] or ["- nowhere: ours is at least as good in every row and every column."]
-    notes += [""]
-    (tmp / "README.md").write_text(text + "\n".join(figures) + "\n" + "\n".join(notes))
-    shutil.rmtree(out, ignore_errors=True)
-    os.replace(tmp, out)
+        animation(actual, predicted, out / f"rollout_{setting}.gif", int(params["generate"]["fps"]))
+    qualitative_figure(panels, REPORT_STEPS, out / "qualitative.png")
 
 
-if __name__ == "__main__":
-    run(main)
+def main(argv: list[str]) -> None:
+    args, params = stage_args(__doc__, argv, out=str(paths.REPORTS))
+    inference_dtype(params["evaluate"]["precision"])  # before any work: bfloat16 where it cannot run
+    res, flow = Results(), params["grid"]["flows"][0]
+    with atomic_dir(args.out) as tmp:
+        (tmp / "figures").mkdir()
+        figures(params, res, flow, tmp / "figures")
+        (tmp / "README.md").write_text(document(params, res, json.loads(paths.PUBLISHED.read_text()), flow))

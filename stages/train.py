@@ -1,54 +1,92 @@
 """DVC stage `train@<setting>-<flow>-<input>`: models/<setting>/<flow>/<input>/model.pt + DVCLive logs."""
 
-import argparse
+from __future__ import annotations
+
 import json
 from pathlib import Path
 
-import torch
+import numpy as np
+import pandas as pd
 from dvclive import Live
 
 from pipeline.cnn import save_checkpoint
-from pipeline.cnn_inputs import flow_channels, parse_input
-from pipeline.config import load_params
-from pipeline.errors import ConfigError
+from pipeline.cnn_inputs import flow_channels, parse_input, proposal_input
+from pipeline.config import positive
+from pipeline.dataset import load_simulation
+from pipeline.errors import DataError
+from pipeline.flow import FlowFile
 from pipeline.scene import check_setting, label_table
-from pipeline.training import build_dataset, evaluate_accuracy, train_classifier
-from stages._cli import run
+from pipeline.training import evaluate_accuracy, train_classifier
+from stages import paths
+from stages.common import parallel_map, stage_args
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--setting", required=True)
-    parser.add_argument("--flow", required=True)
-    parser.add_argument("--input", required=True)
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args()
-    params = load_params(args.params)
+def read_proposals(path: Path, detector: str) -> pd.DataFrame:
+    if not path.is_file():
+        raise DataError(f"{path}: missing")
+    try:
+        table = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise DataError(f"{path}: corrupt parquet ({type(exc).__name__})") from None
+    return table[table["detector"] == detector]
+
+
+def sim_inputs(sim_dir: Path, flow_path: Path, rows: pd.DataFrame, q: int, kind: str, crop: int, size: int):
+    """Network inputs and labels of one simulation's matched proposals, in (window, proposal) order."""
+    rows = rows.sort_values(["window", "proposal", "frame"])
+    ids = sorted(set(rows["frame"].tolist()))
+    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
+    frames = dict(zip(ids, sim.frames))
+    flows = FlowFile(flow_path) if kind != "buffer" else None
+    xs, ys = [], []
+    for (t, _), group in rows.groupby(["window", "proposal"], sort=True):
+        circles = group[["x", "y", "r"]].to_numpy()
+        buf = [frames[int(t) + 1 + i] for i in range(q)]
+        fl = [flows.forward(int(t) + 1 + i) for i in range(q - 1)] if flows else []
+        xs.append(proposal_input(buf, fl, circles, kind, crop, size))
+        ys.append(sim.balls[int(group["gt_ball"].iloc[0])].label)
+    return xs, ys
+
+
+def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, tr: dict, progress: bool = True):
+    """(inputs (N, C, S, S) float32, labels (N,) int64) of the matched `ours` proposals of a split."""
+    q = int(params["buffer"]["q"])
+    source = paths.proposals(setting, flow, split)
+    table = read_proposals(source, "ours")
+    table = table[table["gt_ball"] >= 0]
+    if table.empty:
+        raise DataError(f"{source}: no matched proposals to train on")
+    sims, flows = paths.sims(setting, split), paths.flows(setting, flow, split)
+    jobs = [(sims / f"sim-{s:05d}", flows / f"sim-{s:05d}.npz", g, q, kind, int(tr["crop"]), int(tr["size"]))
+            for s, g in table.groupby("sim", sort=True)]
+    xs, ys = [], []
+    for x, y in parallel_map(sim_inputs, jobs, params["parallel"], f"inputs {split}", progress):
+        xs += x
+        ys += y
+    return np.stack(xs).astype(np.float32), np.asarray(ys, dtype=np.int64)
+
+
+def main(argv: list[str]) -> None:
+    args, params = stage_args(__doc__, argv, "setting", "flow", "input")
     check_setting(args.setting)
     kind, full_frame = parse_input(args.input)
     tr = dict(params["train"], crop=0) if full_frame else params["train"]
     for key in ("epochs", "iterations", "batch_size", "size"):
-        if int(tr[key]) <= 0:
-            raise ConfigError(f"train.{key}: must be positive, got {tr[key]}")
-    torch.set_num_threads(int(params["parallel"]["n_jobs"]))
+        positive(params, f"train.{key}", int)
+    q = int(params["buffer"]["q"])
     x, y = build_dataset(args.setting, args.flow, "train", params, kind, tr)
     xv, yv = build_dataset(args.setting, args.flow, "val", params, kind, tr)
     labels = label_table(args.setting, params["world"])
-    name = f"{args.setting}/{args.flow}/{args.input}"
-    with Live(dir=f"dvclive/{name}", dvcyaml=None, save_dvc_exp=False, report=None) as live:
+    with Live(dir=str(paths.dvclive(args.setting, args.flow, args.input)), dvcyaml=None, save_dvc_exp=False,
+              report=None) as live:
         model = train_classifier(x, y, xv, yv, len(labels), tr, int(params["seed"]), live=live,
-                                 flows=flow_channels(kind, int(params["buffer"]["q"])))
+                                 flows=flow_channels(kind, q))
         _, val_acc = evaluate_accuracy(model, xv, yv)
         live.summary["val_accuracy"] = val_acc
         live.summary["train_samples"] = len(x)
-    out = Path("models") / name
-    out.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out / "model.pt", model, {
-        "setting": args.setting, "flow": args.flow, "input": args.input, "kind": kind, "q": int(params["buffer"]["q"]),
+    out = paths.model(args.setting, args.flow, args.input)
+    save_checkpoint(out, model, {
+        "setting": args.setting, "flow": args.flow, "input": args.input, "kind": kind, "q": q,
         "channels": int(x.shape[1]), "crop": int(tr["crop"]), "size": int(tr["size"]), "labels": labels,
     })
-    print(json.dumps({"model": str(out / "model.pt"), "train_samples": len(x), "val_accuracy": val_acc}))
-
-
-if __name__ == "__main__":
-    run(main)
+    print(json.dumps({"model": str(out), "train_samples": len(x), "val_accuracy": val_acc}))

@@ -1,35 +1,82 @@
 """DVC stage `train_spynet`: models/spynet/model.pt for the flow stage.
 
-With flow.spynet.weights set (a path or URL of a public sniklaus-format checkpoint)
-the stage loads those weights; otherwise it trains SpyNet coarse to fine on the
-train splits against ground-truth flow.
+With flow.spynet.weights set (a path or URL of a public sniklaus-format checkpoint) the stage loads
+those weights; otherwise it trains SpyNet coarse to fine on the train splits against ground-truth flow.
 """
 
-import argparse
+from __future__ import annotations
+
 import json
-import os
+import zlib
 from pathlib import Path
 
+import cv2
+import numpy as np
 import torch
 
-from pipeline.config import load_params
-from pipeline.flow import spynet_training_set
-from pipeline.spynet import SpyNet, load_weights, train_spynet
-from stages._cli import run
+from pipeline.atomic import write_text
+from pipeline.dataset import load_info, load_simulation, sim_dirs
+from pipeline.errors import DataError
+from pipeline.flow import downscale, gray, ground_truth_flow
+from pipeline.spynet import SpyNet, load_weights, save_checkpoint, train_spynet
+from stages import paths
+from stages.common import parallel_map, stage_args
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--sims", default="data/sims")
-    parser.add_argument("--out", default="models/spynet")
-    args = parser.parse_args()
-    params = load_params(args.params)
+def spynet_pairs(sim_dir: Path, firsts: np.ndarray, scale: float, moving_weight: float) -> list[tuple]:
+    """(frame, next frame, true flow, loss weights) at the SpyNet scale for each first frame, both directions."""
+    ids = sorted(set(firsts.tolist()) | set((firsts + 1).tolist()))
+    at = {j: k for k, j in enumerate(ids)}
+    sim = load_simulation(sim_dir, frame_ids=ids)
+    centres = sim.positions_px()
+    g = gray(sim.frames)
+    out = []
+    for a in firsts:
+        for src, dst in ((a, a + 1), (a + 1, a)):
+            gt = ground_truth_flow(sim.masks[at[src]], centres[:, src], centres[:, dst])
+            x, y, f, m = g[at[src]], g[at[dst]], gt, (sim.masks[at[src]] > 0).astype(np.float32)
+            if scale != 1.0:  # the frames as spynet_flows resizes them, the truth to match
+                x, y = downscale(np.stack([x, y]), scale)
+                size = x.shape[::-1]
+                f = cv2.resize(f, size, interpolation=cv2.INTER_AREA) * np.float32(scale)
+                m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
+            out.append((x, y, f, 1.0 + (moving_weight - 1.0) * m))
+    return out
+
+
+def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
+    """Consecutive-frame pairs from the train splits of grid.settings, both directions, with ground truth.
+
+    Returns grayscale-as-RGB images at the SpyNet scale (N, h, w, 3) twice, flows (N, h, w, 2)
+    and per-pixel loss weights (N, h, w) that count sphere pixels `moving_weight` times.
+    Whole frames: train_spynet crops the fine levels itself (flow.spynet.train.crop).
+    The pairs are drawn here, in order, and read in parallel: the same set for any n_jobs.
+    """
     sp = params["flow"]["spynet"]
-    torch.set_num_threads(int(params["parallel"]["n_jobs"]))
+    tr = sp["train"]
+    rng = np.random.default_rng(np.random.SeedSequence([int(params["seed"]), zlib.crc32(b"spynet")]))
+    dirs = [d for s in params["grid"]["settings"] for d in sim_dirs(Path(sims_root) / s / "train")]
+    dirs = dirs[: int(tr["max_sims"])] if tr["max_sims"] else dirs
+    if not dirs:
+        raise DataError(f"{sims_root}: no train simulations of grid.settings to train SpyNet on")
+    jobs = []
+    for sim_dir in dirs:
+        T = int(load_info(sim_dir)["num_frames"])
+        firsts = rng.choice(T - 1, size=min(int(tr["pairs_per_sim"]), T - 1), replace=False)
+        jobs.append((sim_dir, firsts, float(sp["scale"]), float(tr["moving_weight"])))
+    samples = [pair for sim in parallel_map(spynet_pairs, jobs, params["parallel"], "spynet pairs", progress)
+               for pair in sim]
+    ones, twos, flows, weights = zip(*samples)
+    rgb = lambda xs: np.repeat(np.stack(xs)[..., None], 3, axis=-1)  # noqa: E731
+    return rgb(ones), rgb(twos), np.stack(flows).astype(np.float32), np.stack(weights).astype(np.float32)
+
+
+def main(argv: list[str]) -> None:
+    args, params = stage_args(__doc__, argv, sims=str(paths.SIMS), out=str(paths.SPYNET.parent))
+    sp = params["flow"]["spynet"]
     torch.manual_seed(int(params["seed"]))  # the initial weights too: the same params give the same SpyNet
     model = SpyNet(levels=int(sp["levels"]))
-    if sp.get("weights"):
+    if sp["weights"]:
         load_weights(model, sp["weights"])
         history, summary = [], {"source": str(sp["weights"])}
     else:
@@ -39,12 +86,5 @@ def main() -> None:
                                float(tr["lr"]), int(params["seed"]), weights=weights, crop=int(tr["crop"]))
         summary = {"source": "trained", "pairs": len(ones), "final_loss": history[-1] if history else None}
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "model.pt.tmp"
-    torch.save({"state_dict": model.state_dict(), "levels": int(sp["levels"]), "scale": float(sp["scale"])}, tmp)
-    os.replace(tmp, out / "model.pt")
-    (out / "train.json").write_text(json.dumps({**summary, "loss": history}, indent=1))
-
-
-if __name__ == "__main__":
-    run(main)
+    save_checkpoint(out / paths.SPYNET.name, model, float(sp["scale"]))
+    write_text(out / "train.json", json.dumps({**summary, "loss": history}, indent=1))

@@ -45,8 +45,9 @@ def stage_env() -> dict:
     return env
 
 
-def run_stage(module: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, env=stage_env(),
+def run_stage(stage: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """`python -m stages <stage> ...`, as DVC runs it."""
+    return subprocess.run([sys.executable, "-m", "stages", stage, *args], cwd=cwd, env=stage_env(),
                           capture_output=True, text=True)
 
 
@@ -71,3 +72,13 @@ def copy_repo(dest: Path) -> Path:
                 ["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "copy"]):
         subprocess.run(cmd, cwd=dest, check=True, capture_output=True)
     return dest
+
+
+@pytest.fixture(scope="session")
+def smoke_repo(tmp_path_factory) -> Path:
+    """A copy of the project after `dvc exp run -S profile=smoke`: every stage's outputs, tiny."""
+    root = copy_repo(tmp_path_factory.mktemp("repo"))
+    result = subprocess.run(["dvc", "exp", "run", "-S", "profile=smoke"], cwd=root, env=stage_env(),
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return root

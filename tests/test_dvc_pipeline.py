@@ -10,8 +10,8 @@ import yaml
 
 from pipeline.dataset import load_simulation, sim_dirs
 from pipeline.flow import load_flow
-from pipeline.proposals import PROPOSAL_COLUMNS
-from tests.conftest import composed, copy_repo, stage_env
+from stages.proposals import PROPOSAL_COLUMNS
+from tests.conftest import composed, stage_env
 
 SMOKE = composed(["profile=smoke"])
 
@@ -23,10 +23,8 @@ def dvc(*args, cwd):
 
 
 @pytest.fixture(scope="module")
-def repo(tmp_path_factory):
-    root = copy_repo(tmp_path_factory.mktemp("repo"))
-    dvc("exp", "run", "-S", "profile=smoke", cwd=root)
-    return root
+def repo(smoke_repo):
+    return smoke_repo
 
 
 def test_hydra_composes_the_profile_into_params(repo):

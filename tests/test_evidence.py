@@ -6,7 +6,7 @@ import pytest
 from pipeline.camera import Camera
 from pipeline.evidence import (APPEARANCE_FLOOR, MOTION_FLOOR, REST_FLOOR, appearance_likelihood,
                                friction_likelihood, label_evidence)
-from pipeline.proposals import Replay
+from pipeline.motion import Replay
 from pipeline.scene import label_table
 from tests.conftest import composed
 

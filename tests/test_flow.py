@@ -107,7 +107,7 @@ def test_flow_stage_refuses_a_scale_above_one(tmp_path):
     params["flow"]["farneback"]["scale"] = 2.0
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(params))
-    out = subprocess.run([sys.executable, "-m", "stages.flow", "--setting", "mass", "--flow", "farneback",
+    out = subprocess.run([sys.executable, "-m", "stages", "flow", "--setting", "mass", "--flow", "farneback",
                           "--params", str(path)], capture_output=True, text=True)
     assert out.returncode != 0 and "flow.farneback.scale" in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
@@ -116,11 +116,11 @@ def test_flow_files_are_the_same_for_any_worker_count(params, tmp_path):
     """Workers compute and save whole simulations, SpyNet on one thread each: the same bytes for any n_jobs."""
     import torch
 
-    from pipeline.flow import flow_setting
-    from pipeline.generate import generate_setting
+    from stages.flow import flow_setting
+    from stages.generate import generate_setting
 
     sims = tmp_path / "sims"
-    generate_setting(params, "mass", sims, n_jobs=1, progress=False)
+    generate_setting(params, "mass", sims, progress=False)
     torch.manual_seed(0)
     spynet = SpyNet(levels=int(params["flow"]["spynet"]["levels"])).eval()
     threads = torch.get_num_threads()

@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.dataset import load_simulation, sim_dirs
 from pipeline.errors import DataError
-from pipeline.generate import generate_setting
+from stages.generate import generate_setting
 from tests.conftest import run_stage, write_params
 
 
@@ -22,13 +22,13 @@ def tree_digest(root: Path) -> dict:
 @pytest.fixture(scope="module")
 def generated(tmp_path_factory, smoke_params):
     out = tmp_path_factory.mktemp("gen") / "friction"
-    generate_setting(smoke_params, "friction", out, n_jobs=2, progress=False)
+    generate_setting({**smoke_params, "parallel": {"n_jobs": 2, "backend": "loky"}}, "friction", out, progress=False)
     return out
 
 
 def test_byte_identical_for_any_worker_count(generated, smoke_params, tmp_path):
     one = tmp_path / "friction"
-    generate_setting(smoke_params, "friction", one, n_jobs=1, progress=False)
+    generate_setting({**smoke_params, "parallel": {"n_jobs": 1, "backend": "loky"}}, "friction", one, progress=False)
     assert tree_digest(one) == tree_digest(generated)
     assert not list(tmp_path.glob("*.tmp"))
 
@@ -115,7 +115,7 @@ def test_bad_params_fail_fast_with_one_line(params, tmp_path, edit, expect):
     section, key, value = edit
     params[section][key] = value
     write_params(tmp_path / "params.yaml", params)
-    result = run_stage("stages.generate", "--setting", "mass", cwd=tmp_path)
+    result = run_stage("generate", "--setting", "mass", cwd=tmp_path)
     assert result.returncode == 1
     assert result.stderr.strip().splitlines()[-1].startswith(f"error: {expect}"), result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
@@ -124,5 +124,5 @@ def test_bad_params_fail_fast_with_one_line(params, tmp_path, edit, expect):
 
 def test_unknown_setting(params, tmp_path):
     write_params(tmp_path / "params.yaml", params)
-    result = run_stage("stages.generate", "--setting", "colour", cwd=tmp_path)
+    result = run_stage("generate", "--setting", "colour", cwd=tmp_path)
     assert result.returncode == 1 and "error: setting: unknown setting 'colour'" in result.stderr

@@ -2,8 +2,9 @@
 
 import numpy as np
 
-from pipeline.proposals import (PROPOSAL_COLUMNS, mean_colour, our_velocity, proposal_rows, sample_bilinear,
-                                window_proposals)
+from pipeline.motion import our_velocity
+from pipeline.proposals import mean_colour, sample_bilinear, window_proposals
+from stages.proposals import PROPOSAL_COLUMNS, proposal_rows
 
 
 def test_bilinear_sampling_is_exact_on_a_linear_field():
@@ -27,7 +28,7 @@ def test_our_velocity_regimes():
 def test_our_velocity_picks_the_rolling_deceleration_that_acts():
     from pipeline.camera import Camera
     from pipeline.config import load_params
-    from pipeline.proposals import Replay
+    from pipeline.motion import Replay
 
     params = load_params("params.yaml")
     camera = Camera.from_params(params["camera"], params["world"])

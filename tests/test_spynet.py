@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from pipeline.errors import DataError
-from pipeline.spynet import SpyNet, backward_warp, endpoint_error, flow_pairs, load_weights, train_spynet
+from pipeline.flow import endpoint_errors
+from pipeline.spynet import SpyNet, backward_warp, flow_pairs, load_weights, train_spynet
 
 
 def shifted_pairs(n: int, size: int, seed: int, max_shift: float = 3.0):
@@ -54,7 +55,7 @@ def test_warp_agrees_with_the_synthetic_ground_truth():
     # The same convention as OpenCV's Farneback(prev=img1, next=img2).
     grey = [cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) for a in (ones[0], twos[0])]
     fb = cv2.calcOpticalFlowFarneback(*grey, None, 0.5, 3, 15, 3, 5, 1.2, 0)
-    assert endpoint_error(fb[8:-8, 8:-8], flows[0, 8:-8, 8:-8]) < 0.5
+    assert endpoint_errors(fb[8:-8, 8:-8], flows[0, 8:-8, 8:-8]).mean() < 0.5
 
 
 @pytest.mark.parametrize("old", [False, True])
@@ -109,16 +110,16 @@ def test_training_learns_translations(one_thread):
     ones, twos, flows = shifted_pairs(64, 64, seed=0)
     torch.manual_seed(0)
     model = SpyNet(levels=3)  # 16, 32, 64 px: shifts of up to 0.75 px at the coarsest level
-    before = endpoint_error(flow_pairs(model, ones, twos), flows)
-    zero = endpoint_error(np.zeros_like(flows), flows)
+    before = endpoint_errors(flow_pairs(model, ones, twos), flows).mean()
+    zero = endpoint_errors(np.zeros_like(flows), flows).mean()
     # Level 0 is cheap and learns from scratch; the finer ones start from it (warm_start).
     history = train_spynet(model, ones, twos, flows, [300, 30, 10], batch_size=8, lr=3e-4, seed=0, progress=False)
-    after = endpoint_error(flow_pairs(model, ones, twos), flows)
+    after = endpoint_errors(flow_pairs(model, ones, twos), flows).mean()
     assert len(history) == 340 and np.isfinite(history).all()
     assert after < 0.5 * zero and after < 0.5 * before, (zero, before, after)
 
 
-def test_weighted_loss_and_endpoint_error_mask(one_thread):
+def test_weighted_loss_and_endpoint_errors(one_thread):
     ones, twos, flows = shifted_pairs(8, 32, seed=2)
     weights = np.zeros(flows.shape[:3], np.float32)
     weights[:, 8:24, 8:24] = 4.0
@@ -134,7 +135,8 @@ def test_weighted_loss_and_endpoint_error_mask(one_thread):
     pred[0, 0, 0] = [3.0, 4.0]
     mask = np.zeros((2, 3, 3), bool)
     mask[0, 0, :2] = True
-    assert endpoint_error(pred, gt) == pytest.approx(5.0 / 18) and endpoint_error(pred, gt, mask) == 2.5
+    epe = endpoint_errors(pred, gt)
+    assert epe.mean() == pytest.approx(5.0 / 18) and epe[mask].mean() == 2.5
 
 
 def test_training_is_deterministic(one_thread):
@@ -158,7 +160,7 @@ def test_train_spynet_without_train_simulations_fails_in_one_line(tmp_path):
 
     for setting in ("mass", "friction", "material", "mass_friction"):
         (tmp_path / "sims" / setting / "train").mkdir(parents=True)
-    out = run_stage("stages.train_spynet", "--params", str(ROOT / "params.yaml"), "--sims", str(tmp_path / "sims"),
+    out = run_stage("train_spynet", "--params", str(ROOT / "params.yaml"), "--sims", str(tmp_path / "sims"),
                     "--out", str(tmp_path / "spynet"), cwd=tmp_path)
     assert out.returncode == 1 and out.stderr.strip().splitlines() == [
         f"error: {tmp_path / 'sims'}: no train simulations of grid.settings to train SpyNet on"]

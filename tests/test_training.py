@@ -6,13 +6,15 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from pipeline.cnn import build_model
 from pipeline.cnn_inputs import FLOW_SCALE, disc, flow_channels, proposal_input
 from pipeline.errors import ConfigError
-from pipeline.precision import for_inference
+from pipeline.precision import bf16_missing, for_inference, inference_dtype
 from pipeline.spynet import SpyNet, flow_pairs
 from pipeline.training import dihedral
+from tests.conftest import run_stage, write_params
 
 
 def whole_image_input(frames, flows, circles, kind, crop, size):
@@ -88,7 +90,8 @@ def test_dihedral_augmentation_is_the_input_of_the_turned_scene(kind):
         np.testing.assert_allclose(got, want, atol=1e-6, err_msg=f"element {element}")
 
 
-def test_bfloat16_networks_match_float32_and_precision_is_checked():
+@pytest.mark.skipif(bf16_missing() is not None, reason="bfloat16 runs natively only with AVX512-BF16 or AMX")
+def test_bfloat16_networks_match_float32():
     torch.manual_seed(0)
     model = build_model(13, 3).eval()
     x = torch.randn(4, 13, 48, 48)
@@ -109,5 +112,39 @@ def test_bfloat16_networks_match_float32_and_precision_is_checked():
     f32 = flow_pairs(for_inference(copy.deepcopy(spynet), "float32"), a, b)
     f16 = flow_pairs(for_inference(copy.deepcopy(spynet), "bfloat16"), a, b)
     assert f16.dtype == np.float32 and np.abs(f16 - f32).max() < 0.05 * max(1.0, np.abs(f32).max())
-    with pytest.raises(ConfigError, match="evaluate.precision"):
-        for_inference(model, "float16")
+
+
+def test_bfloat16_only_where_native(monkeypatch):
+    """The capability check forced off (no AVX512-BF16 or AMX, or oneDNN capped at AVX2) and on."""
+    with pytest.raises(ConfigError, match="evaluate.precision: 'auto'"):
+        inference_dtype("auto")  # float32 is scored; bfloat16 only when asked for
+    assert inference_dtype("float32") == torch.float32
+    for flag in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"):
+        monkeypatch.setattr(torch.cpu, flag, lambda: False)
+    with pytest.raises(ConfigError, match="^evaluate.precision: bfloat16 needs native bf16 arithmetic, and this CPU "
+                                          "has neither AVX512-BF16 nor AMX$"):
+        inference_dtype("bfloat16")
+    assert isinstance(for_inference(build_model(13, 3), "float32", prepacked=True), nn.Module)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True)
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    with pytest.raises(ConfigError, match="oneDNN is capped at AVX2"):
+        inference_dtype("bfloat16")
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA")
+    assert inference_dtype("bfloat16") == torch.bfloat16
+
+
+def test_evaluate_refuses_bfloat16_before_any_work(params, tmp_path):
+    """Pinned to AVX2 (the default), bfloat16 cannot run on any CPU: one line, exit 1, nothing written."""
+    params["evaluate"]["precision"] = "bfloat16"
+    params["cpu"]["isa"] = "avx2"
+    write_params(tmp_path / "params.yaml", params)
+    result = run_stage("evaluate", "--setting", "mass", "--flow", "farneback", "--input", "buffer_flow", cwd=tmp_path)
+    assert result.returncode == 1 and result.stderr.strip().splitlines() == [
+        f"error: evaluate.precision: bfloat16 needs native bf16 arithmetic, and {bf16_missing_under_avx2()}"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["params.yaml"]
+
+
+def bf16_missing_under_avx2() -> str:
+    if not (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()):
+        return "this CPU has neither AVX512-BF16 nor AMX"
+    return "oneDNN is capped at AVX2 (cpu.isa: avx2 pins the arithmetic; cpu.isa: native lifts it)"

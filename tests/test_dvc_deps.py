@@ -1,0 +1,126 @@
+"""dvc.yaml declares what each stage reads: every module of pipeline/ and stages/ it imports, every params key.
+
+A module or key a stage reads but does not declare leaves its outputs "up to date" after an edit
+that changes them: the stale result DVC exists to prevent. The imports are read from the modules'
+own source (every import statement, at any depth, followed through pipeline/ and stages/); the
+params keys by running each stage on the smoke data with a params file that holds only what its
+dvc.yaml entry declares (and `parallel`, which by design changes no result): a read of any other
+key stops the stage with `error: <key>: missing from params`.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import ROOT, stage_env
+
+UNDECLARED_PARAMS = ("parallel",)  # worker counts and backends: the same bits for any value (tests keep that)
+
+
+def stages() -> dict:
+    return yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+
+
+def entry_modules(cmd: str) -> list[str]:
+    """The modules a stage's command runs: `python -m stages <name>` runs stages/__main__.py, then stages/<name>.py."""
+    found = re.search(r"python -m stages(?:\.(\w+)|\s+(\w+))", cmd)
+    assert found, f"stage command {cmd!r} does not run `python -m stages <name>`"
+    return [f"stages.{found.group(1)}"] if found.group(1) else ["stages.__main__", f"stages.{found.group(2)}"]
+
+
+def module_file(name: str) -> Path | None:
+    """The file of a module of this project (a package's __init__.py), None outside pipeline/ and stages/."""
+    if name.split(".")[0] not in ("pipeline", "stages"):
+        return None
+    path = ROOT.joinpath(*name.split("."))
+    for candidate in (path.with_suffix(".py"), path / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def imported(path: Path) -> set[str]:
+    """Every module an import statement anywhere in the file names (with its parent packages)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+        else:
+            continue
+        for name in found:
+            parts = name.split(".")
+            names.update(".".join(parts[:k]) for k in range(1, len(parts) + 1))
+    return names
+
+
+def closure(modules: list[str]) -> set[str]:
+    """The project files the modules import, directly or through the project's other modules (themselves and
+    their packages included)."""
+    seen, todo = set(), ["stages", *modules]
+    while todo:
+        path = module_file(todo.pop())
+        if path is None or path in seen:
+            continue
+        seen.add(path)
+        todo += sorted(imported(path))
+    return {p.relative_to(ROOT).as_posix() for p in seen}
+
+
+@pytest.mark.parametrize("name", sorted(stages()))
+def test_every_imported_module_is_a_declared_dep(name):
+    stage = stages()[name]
+    want = closure(entry_modules(stage["cmd"]))
+    declared = {d for d in stage.get("deps", []) if d.endswith(".py")}
+    assert not want - declared, f"stage {name} imports {sorted(want - declared)}, which dvc.yaml does not declare"
+    assert not declared - want, f"stage {name} declares {sorted(declared - want)}, which it does not import"
+
+
+def restricted(params: dict, declared: list[str]) -> dict:
+    """params with only the declared dotted keys (and the exempt ones)."""
+    out: dict = {}
+    for key in [*declared, *UNDECLARED_PARAMS]:
+        node, into, parts = params, out, key.split(".")
+        for part in parts[:-1]:
+            node = node[part]
+            into = into.setdefault(part, {})
+        into[parts[-1]] = node[parts[-1]]
+    return out
+
+
+def resolved(repo: Path) -> dict:
+    """Each stage item DVC runs in the smoke repo: name -> (command, declared params), from dvc.lock."""
+    lock = yaml.safe_load((repo / "dvc.lock").read_text())["stages"]
+    return {name: (entry["cmd"], sorted(entry.get("params", {}).get("params.yaml", {})))
+            for name, entry in lock.items()}
+
+
+def test_every_params_key_a_stage_reads_is_declared(smoke_repo, tmp_path):
+    """Run one item of each stage (each flow method where the params differ by it) on the smoke outputs
+    with only its declared params: it must finish."""
+    repo = tmp_path / "repo"
+    skip = lambda folder, names: ["cache", "tmp"] if Path(folder).name == ".dvc" else []  # noqa: E731
+    shutil.copytree(smoke_repo, repo, symlinks=True, ignore=skip)
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    chosen = {}  # one item of each stage for each flow method: their code paths and params differ by it
+    for name, (cmd, declared) in sorted(resolved(repo).items()):
+        flow = next((f for f in ("farneback", "spynet") if f in name.split("@")[-1].split("-")), None)
+        chosen.setdefault((name.split("@")[0], flow), (name, cmd, declared))
+    failures = []
+    for name, cmd, declared in chosen.values():
+        path = repo / f"params-{name.replace('@', '-')}.yaml"
+        path.write_text(yaml.safe_dump(restricted(params, declared), sort_keys=False))
+        result = subprocess.run([*cmd.split(), "--params", path.name], cwd=repo, env=stage_env(),
+                                capture_output=True, text=True)
+        if result.returncode:
+            lines = [line for line in result.stderr.splitlines() if line.strip()]
+            failures.append(f"{name}: {lines[-1] if lines else result.returncode}")
+    assert not failures, "stages read params that dvc.yaml does not declare:\n" + "\n".join(failures)
