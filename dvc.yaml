@@ -38,6 +38,7 @@ stages:
       - pipeline/atomic.py
       - pipeline/camera.py
       - pipeline/config.py
+      - pipeline/conv.py
       - pipeline/cpu.py
       - pipeline/dataset.py
       - pipeline/errors.py
@@ -68,6 +69,7 @@ stages:
       - pipeline/atomic.py
       - pipeline/camera.py
       - pipeline/config.py
+      - pipeline/conv.py
       - pipeline/cpu.py
       - pipeline/dataset.py
       - pipeline/errors.py
@@ -106,6 +108,7 @@ stages:
       - pipeline/atomic.py
       - pipeline/camera.py
       - pipeline/config.py
+      - pipeline/conv.py
       - pipeline/cpu.py
       - pipeline/dataset.py
       - pipeline/detection.py
@@ -147,6 +150,7 @@ stages:
       - pipeline/cnn.py
       - pipeline/cnn_inputs.py
       - pipeline/config.py
+      - pipeline/conv.py
       - pipeline/cpu.py
       - pipeline/dataset.py
       - pipeline/errors.py
@@ -217,6 +221,7 @@ stages:
       - pipeline/cnn.py
       - pipeline/cnn_inputs.py
       - pipeline/config.py
+      - pipeline/conv.py
       - pipeline/cpu.py
       - pipeline/dataset.py
       - pipeline/deanimate.py
@@ -294,6 +299,7 @@ stages:
       - pipeline/cnn.py
       - pipeline/cnn_inputs.py
       - pipeline/config.py
+      - pipeline/conv.py
       - pipeline/cpu.py
       - pipeline/deanimate.py
       - pipeline/detection.py

@@ -4,6 +4,7 @@ Needs a pipeline run (`make run`): for each setting it rebuilds the test split's
 committed proposals and flows and compares the CNN's labels in float32 and in bfloat16 (prepacked, as
 evaluate runs it), and SpyNet's flows on the test windows' pairs inside the sphere masks. Runs
 unpinned (bf16 needs the native instruction set); the baseline is float32 on the same CPU, same run.
+The speed of each is benchmarks/inference.py's.
 
     .venv/bin/python benchmarks/precision.py [--sims 10]
 """
@@ -13,7 +14,6 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -32,34 +32,24 @@ from stages import paths  # noqa: E402
 from stages.train import build_dataset  # noqa: E402
 
 
-def timed(fn):
-    start = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - start
-
-
-def labels(params: dict, setting: str, flow: str) -> tuple[int, int, float, float, float]:
-    """(proposals, labels that differ, float32 accuracy, bf16 accuracy, bf16 time / float32 time)."""
+def labels(params: dict, setting: str, flow: str) -> tuple[int, int, float, float]:
+    """(proposals, labels that differ, float32 accuracy, bf16 accuracy)."""
     cnn, _ = load_checkpoint(paths.model(setting, flow, MAIN_INPUT), setting, MAIN_INPUT)
     x, y = build_dataset(setting, flow, "test", params, MAIN_INPUT, params["train"], progress=False)
     fused = fuse_batch_norm(cnn)
     nets = {p: for_inference(copy.deepcopy(fused), p, prepacked=True) for p in ("float32", "bfloat16")}
-    out = {}
-    with torch.inference_mode():
-        for p, net in nets.items():
-            net(torch.from_numpy(x[:3]))  # warm-up
-            out[p] = timed(lambda: np.concatenate([net(torch.from_numpy(x[i:i + 3])).argmax(1).numpy()
-                                                   for i in range(0, len(x), 3)]))
-    (l32, t32), (l16, t16) = out["float32"], out["bfloat16"]
-    return len(y), int((l32 != l16).sum()), float((l32 == y).mean()), float((l16 == y).mean()), t16 / t32
+    with torch.inference_mode():  # three proposals a call, as in a window
+        l32, l16 = (np.concatenate([net(torch.from_numpy(x[i:i + 3])).argmax(1).numpy() for i in range(0, len(x), 3)])
+                    for net in nets.values())
+    return len(y), int((l32 != l16).sum()), float((l32 == y).mean()), float((l16 == y).mean())
 
 
-def flows(params: dict, setting: str, sims: int) -> tuple[float, float, float, float]:
-    """SpyNet on the test pairs, inside the masks: (mean |bf16 - float32| px, EPE float32, EPE bf16, time ratio)."""
+def flows(params: dict, setting: str, sims: int) -> tuple[float, float, float]:
+    """SpyNet on the test pairs, inside the masks: (mean |bf16 - float32| px, EPE float32, EPE bf16)."""
     model = load_spynet(paths.SPYNET)
     nets = {p: for_inference(copy.deepcopy(model), p) for p in ("float32", "bfloat16")}
     scale = float(params["flow"]["spynet"]["scale"])
-    diff, epe, seconds = [], {"float32": [], "bfloat16": []}, {"float32": 0.0, "bfloat16": 0.0}
+    diff, epe = [], {"float32": [], "bfloat16": []}
     for sim_dir in sim_dirs(paths.sims(setting, "test"))[:sims]:
         firsts = load_flow(paths.flows(setting, "spynet", "test") / f"{sim_dir.name}.npz")["pairs"]
         ids = sorted(set(firsts.tolist()) | set((firsts + 1).tolist()))
@@ -67,10 +57,7 @@ def flows(params: dict, setting: str, sims: int) -> tuple[float, float, float, f
         at = {j: k for k, j in enumerate(ids)}
         g = gray(sim.frames)
         a, b = g[[at[i] for i in firsts]], g[[at[i + 1] for i in firsts]]
-        result = {}
-        for p, net in nets.items():
-            result[p], dt = timed(lambda: spynet_flows(net, a, b, scale))
-            seconds[p] += dt
+        result = {p: spynet_flows(net, a, b, scale) for p, net in nets.items()}
         centres = sim.positions_px()
         for k, i in enumerate(firsts):
             mask = sim.masks[at[i]] > 0
@@ -79,7 +66,7 @@ def flows(params: dict, setting: str, sims: int) -> tuple[float, float, float, f
             for p in nets:
                 epe[p].append(np.linalg.norm(result[p][k][mask] - truth, axis=-1))
     mean = lambda xs: float(np.concatenate(xs).mean())  # noqa: E731
-    return mean(diff), mean(epe["float32"]), mean(epe["bfloat16"]), seconds["bfloat16"] / seconds["float32"]
+    return mean(diff), mean(epe["float32"]), mean(epe["bfloat16"])
 
 
 def main() -> None:
@@ -92,18 +79,18 @@ def main() -> None:
     params = load_params("params.yaml")
     torch.set_num_threads(int(params["cpu"]["threads"]))
     print("CNN labels on the test split's matched proposals (our detector), float32 against bfloat16:")
-    print("| setting | flow | proposals | labels that differ | accuracy float32 | accuracy bf16 | time bf16 / float32 |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| setting | flow | proposals | labels that differ | accuracy float32 | accuracy bf16 |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for setting in params["grid"]["settings"]:
         for flow in params["grid"]["flows"]:
-            n, differ, a32, a16, ratio = labels(params, setting, flow)
-            print(f"| {setting} | {flow} | {n} | {differ} | {a32:.4f} | {a16:.4f} | {ratio:.2f} |")
+            n, differ, a32, a16 = labels(params, setting, flow)
+            print(f"| {setting} | {flow} | {n} | {differ} | {a32:.4f} | {a16:.4f} |")
     print(f"\nSpyNet on the test windows' pairs ({args.sims} simulations a setting), inside the sphere masks (px):")
-    print("| setting | mean \\|bf16 - float32\\| | EPE float32 | EPE bf16 | time bf16 / float32 |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| setting | mean \\|bf16 - float32\\| | EPE float32 | EPE bf16 |")
+    print("| --- | --- | --- | --- |")
     for setting in params["grid"]["settings"]:
-        d, e32, e16, ratio = flows(params, setting, args.sims)
-        print(f"| {setting} | {d:.3f} | {e32:.3f} | {e16:.3f} | {ratio:.2f} |")
+        d, e32, e16 = flows(params, setting, args.sims)
+        print(f"| {setting} | {d:.3f} | {e32:.3f} | {e16:.3f} |")
 
 
 if __name__ == "__main__":

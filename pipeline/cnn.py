@@ -7,14 +7,16 @@ from torch import nn
 from torchvision.models import resnet18
 
 from pipeline.atomic import atomic_file
+from pipeline.conv import portable
 from pipeline.errors import DataError
 
 
 def build_model(in_channels: int, num_labels: int) -> nn.Module:
-    """torchvision's ResNet18 (no pretrained weights), first conv for our channels, last layer for our labels."""
+    """torchvision's ResNet18 (no pretrained weights), first conv for our channels, last layer for our labels,
+    its convolutions computed the same on every CPU (pipeline.conv)."""
     model = resnet18(weights=None, num_classes=num_labels)
     model.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
-    return model
+    return portable(model)
 
 
 def fuse_batch_norm(model: nn.Module) -> nn.Module:

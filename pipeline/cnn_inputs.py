@@ -112,3 +112,13 @@ def proposal_input(frames: list[np.ndarray], flows: list[np.ndarray], circles: n
             out[c:c + channels, a0 // by * oy:a1 // by * oy, b0 // bx * ox:b1 // bx * ox] = part.transpose(2, 0, 1)
         c += channels
     return out
+
+
+def flow_boxes(circles: np.ndarray, h: int, w: int) -> list[tuple[int, int, int, int]]:
+    """(y0, y1, x0, x1) per proposal: the frame pixels its flow planes read (those under its discs in
+    the first q-1 buffer frames, `proposal_input`); circles (q, N, 3)."""
+    boxes = []
+    for x, y, r in (circles[:-1, k].T for k in range(circles.shape[1])):
+        boxes.append((max(math.floor((y - r).min()), 0), min(math.floor((y + r).max()) + 1, h),
+                      max(math.floor((x - r).min()), 0), min(math.floor((x + r).max()) + 1, w)))
+    return boxes

@@ -5,7 +5,8 @@ what the CPU offers, and an AVX-512 kernel sums in another order than an AVX2 on
 other weights on an AVX2-only CPU than here. `isa: avx2` caps every library at AVX2 with FMA (x86-64-v3:
 Intel since Haswell, AMD since Excavator and every Zen), so any such CPU runs the same kernels; MKL, which
 also picks kernels by vendor, runs its COMPATIBLE branch, the one its documentation gives the same results
-on Intel and AMD processors. `native` lifts the caps: faster on a newer CPU, numbers of that CPU alone.
+on Intel and AMD processors (and pipeline/conv.py keeps oneDNN to kernels that do not block their sums
+by the CPU's cache sizes). `native` lifts the caps: faster on a newer CPU, numbers of that CPU alone.
 `threads` fixes torch's (OpenMP's, MKL's) thread count, since a reduction split over more threads sums in
 another order too. The caps are environment variables each library reads when it loads, so `pin` must run
 before any of them is imported (stages/__main__.py does it first); child processes (joblib's workers)

@@ -26,7 +26,7 @@ import torch
 
 from pipeline.camera import Camera
 from pipeline.cnn import fuse_batch_norm
-from pipeline.cnn_inputs import proposal_input
+from pipeline.cnn_inputs import flow_boxes, proposal_input
 from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
@@ -73,20 +73,21 @@ def start_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=
     Farnebäck runs on the worker threads, one pair per core (OpenCV's Farnebäck is single-threaded
     and frees the GIL), so the caller can work meanwhile. SpyNet runs when collected, on the calling
     thread: torch's intra-op pool belongs to it, and from a worker thread SpyNet and the CNN after
-    it ran ~1.5x slower.
+    it ran ~1.5x slower. Collected with boxes (`spynet_flows`), SpyNet's flows are exact only inside
+    them; Farnebäck's are whole.
     """
     g = gray(np.stack(frames))
     pairs = [(g[i], g[i + 1]) for i in forward] + [(g[i + 1], g[i]) for i in backward]
     if method == "farneback":
         jobs = [_threads().submit(farneback, a, b, flow_params["farneback"]) for a, b in pairs]
-        run = lambda: [job.result() for job in jobs]  # noqa: E731
+        run = lambda boxes: [job.result() for job in jobs]  # noqa: E731
     else:
         scale = float(flow_params["spynet"]["scale"])
-        run = lambda: list(spynet_flows(model, np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]),  # noqa: E731
-                                        scale)) if pairs else []
+        run = lambda boxes: list(spynet_flows(model, np.stack([a for a, _ in pairs]),  # noqa: E731
+                                              np.stack([b for _, b in pairs]), scale, boxes=boxes)) if pairs else []
 
-    def collect():
-        flows = run()
+    def collect(boxes=None):
+        flows = run(boxes)
         return dict(zip(forward, flows[:len(forward)])), dict(zip(backward, flows[len(forward):]))
     return collect
 
@@ -185,7 +186,7 @@ class Deanimator:
             proposals, timings["detection"] = propose(backward)
         else:  # ours reads no flow to detect: it detects while Farnebäck runs on the worker threads
             proposals, timings["detection"] = propose({})
-            forward, _ = flows()
+            forward, _ = flows(flow_boxes(proposals[0], *frames[0].shape[:2]))  # only what the CNN reads
             timings["flow"] = time.perf_counter() - start
         circles, colours, v_ours, v_flow = proposals
         velocity_px = v_ours if self.estimator == "ours" else v_flow

@@ -52,10 +52,11 @@ class Cast(nn.Module):
         self.dtype = dtype
         self.model = model.to(dtype, memory_format=torch.channels_last) if dtype != torch.float32 else model
 
-    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+    def forward(self, *inputs: torch.Tensor, **options) -> torch.Tensor:
         if self.dtype == torch.float32:
-            return self.model(*inputs)
-        return self.model(*(x.to(self.dtype).contiguous(memory_format=torch.channels_last) for x in inputs)).float()
+            return self.model(*inputs, **options)
+        inputs = (x.to(self.dtype).contiguous(memory_format=torch.channels_last) for x in inputs)
+        return self.model(*inputs, **options).float()
 
 
 class Prepacked(nn.Module):

@@ -32,6 +32,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pipeline.atomic import atomic_file
+from pipeline.conv import portable
 from pipeline.errors import DataError
 
 MEAN = (0.485, 0.456, 0.406)
@@ -52,6 +53,17 @@ def backward_warp(image: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     gy = (ys + flow[:, 1]) / max((h - 1) / 2, 1e-9) - 1
     return F.grid_sample(image.float(), torch.stack([gx, gy], dim=-1), mode="bilinear",
                          padding_mode="border", align_corners=True).to(image.dtype)
+
+
+MIN_BOX = 8  # pixels: a narrower box's last convolution, 1 px wide, summed in another order with AVX-512
+
+
+def _at_least(span, n: int, size: int) -> tuple[int, int]:
+    """The span [lo, hi) grown evenly to n pixels or the whole of 0 .. size where it is shorter."""
+    lo, hi = int(span[0]), int(span[1])
+    grow = max(n - (hi - lo), 0)
+    lo = max(min(lo - grow // 2, size - n), 0)
+    return lo, min(max(hi, lo + n), size)
 
 
 class Basic(nn.Module):
@@ -86,6 +98,7 @@ class SpyNet(nn.Module):
         # Not persistent: the public state dicts hold only the convs.
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
+        portable(self)  # its convolutions computed the same on every CPU (pipeline.conv)
 
     def pyramid(self, image: torch.Tensor, top: int | None = None) -> list[torch.Tensor]:
         """Normalised image at levels 0 .. top (coarse to fine, level k at 1/2^(levels-1-k))."""
@@ -95,23 +108,53 @@ class SpyNet(nn.Module):
             out.insert(0, F.avg_pool2d(out[0], kernel_size=2, stride=2))
         return out[: top + 1]
 
-    def refine(self, k: int, one: torch.Tensor, two: torch.Tensor, flow: torch.Tensor | None) -> torch.Tensor:
-        """Level k: upsample the coarser flow (x2 in size and magnitude), add the residual."""
+    def refine(self, k: int, one: torch.Tensor, two: torch.Tensor, flow: torch.Tensor | None,
+               boxes=None) -> torch.Tensor:
+        """Level k: upsample the coarser flow (x2 in size and magnitude), add the residual; with boxes
+        (y0, y1, x0, x1) of level k's pixels, the residual only inside them and the upsampled flow
+        elsewhere. A box's convolutions run on its pixels and the 3 px around them that the next 7 x 7
+        convolution reads, zero beyond the image as the full level's padding: inside the boxes the same
+        values, bit for bit (tests/test_spynet.py), at the boxes' cost rather than the level's."""
         if flow is None:
             up = one.new_zeros(one.shape[0], 2, *one.shape[2:])
         else:
             up = F.interpolate(flow, size=one.shape[2:], mode="bilinear", align_corners=True) * 2.0
-        return up + self.netBasic[k](torch.cat([one, backward_warp(two, up), up], dim=1))
+        x = torch.cat([one, backward_warp(two, up), up], dim=1)
+        if boxes is None:
+            return up + self.netBasic[k](x)
+        convs = list(self.netBasic[k].netBasic)[::2]
+        reach = 3 * len(convs)
+        h, w = one.shape[2:]
+        x = F.pad(x, (reach,) * 4)
+        out = up.clone()
+        for box in boxes:
+            (y0, y1), (x0, x1) = _at_least(box[:2], MIN_BOX, h), _at_least(box[2:], MIN_BOX, w)
+            t = x[..., y0:y1 + 2 * reach, x0:x1 + 2 * reach]
+            for i, conv in enumerate(convs):
+                t = F.conv2d(t, conv.weight, conv.bias)
+                if i + 1 < len(convs):
+                    m = reach - 3 * (i + 1)  # t covers rows y0 - m .. y1 + m, columns x0 - m .. x1 + m
+                    t = F.relu(t)
+                    t[..., :max(m - y0, 0), :] = 0
+                    t[..., max(h - y0 + m, 0):, :] = 0
+                    t[..., :max(m - x0, 0)] = 0
+                    t[..., max(w - x0 + m, 0):] = 0
+            out[..., y0:y1, x0:x1] = up[..., y0:y1, x0:x1] + t
+        return out
 
-    def coarse_to_fine(self, ones: list[torch.Tensor], twos: list[torch.Tensor]) -> torch.Tensor | None:
-        """Flow at the finest of the given levels (None when none are given)."""
+    def coarse_to_fine(self, ones: list[torch.Tensor], twos: list[torch.Tensor], boxes=None) -> torch.Tensor | None:
+        """Flow at the finest of the given levels (None when none are given); `boxes` for the finest."""
         flow = None
         for k, (one, two) in enumerate(zip(ones, twos)):
-            flow = self.refine(k, one, two, flow)
+            flow = self.refine(k, one, two, flow, boxes if k == len(ones) - 1 else None)
         return flow
 
-    def forward(self, one: torch.Tensor, two: torch.Tensor) -> torch.Tensor:
-        """Flow 1 -> 2 at the input size; inputs are resized to a multiple of 2^(levels-1) and back."""
+    def forward(self, one: torch.Tensor, two: torch.Tensor, boxes=None) -> torch.Tensor:
+        """Flow 1 -> 2 at the input size; inputs are resized to a multiple of 2^(levels-1) and back.
+
+        boxes: (y0, y1, x0, x1) input pixels where the flow is wanted, or None for everywhere. The
+        finest level, three quarters of the work, then refines only around them (`refine`): there
+        the same flow, elsewhere the coarser levels' alone."""
         if one.shape != two.shape or one.ndim != 4 or one.shape[1] != 3:
             raise ValueError(f"SpyNet wants two (B, 3, H, W) images of one shape, got {tuple(one.shape)}"
                              f" and {tuple(two.shape)}")
@@ -121,7 +164,10 @@ class SpyNet(nn.Module):
         if (hh, ww) != (h, w):
             one = F.interpolate(one, size=(hh, ww), mode="bilinear", align_corners=False)
             two = F.interpolate(two, size=(hh, ww), mode="bilinear", align_corners=False)
-        flow = self.coarse_to_fine(self.pyramid(one), self.pyramid(two))
+            if boxes is not None:  # bilinear reads one pixel around: the boxes grow by it
+                boxes = [(max(int(y0 * hh / h) - 1, 0), min(math.ceil(y1 * hh / h) + 1, hh),
+                          max(int(x0 * ww / w) - 1, 0), min(math.ceil(x1 * ww / w) + 1, ww)) for y0, y1, x0, x1 in boxes]
+        flow = self.coarse_to_fine(self.pyramid(one), self.pyramid(two), boxes)
         if (hh, ww) != (h, w):
             flow = F.interpolate(flow, size=(h, w), mode="bilinear", align_corners=False)
             flow = flow * flow.new_tensor([w / ww, h / hh]).view(1, 2, 1, 1)
@@ -190,15 +236,17 @@ def _check_frames(frames1: np.ndarray, frames2: np.ndarray) -> None:
                          f" {frames1.dtype} and {frames2.shape} {frames2.dtype}")
 
 
-def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_size: int = 16) -> np.ndarray:
-    """Flow from each frames1[i] to frames2[i]: uint8 RGB (N, H, W, 3) -> float32 (N, H, W, 2)."""
+def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_size: int = 16,
+               boxes=None) -> np.ndarray:
+    """Flow from each frames1[i] to frames2[i]: uint8 RGB (N, H, W, 3) -> float32 (N, H, W, 2); `boxes`
+    as SpyNet.forward's, for every pair."""
     _check_frames(frames1, frames2)
     device = next(model.parameters()).device
     model.eval()
     out = np.empty((*frames1.shape[:3], 2), dtype=np.float32)
     with torch.no_grad():
         for i in range(0, len(frames1), batch_size):
-            flow = model(_images(frames1[i:i + batch_size], device), _images(frames2[i:i + batch_size], device))
+            flow = model(_images(frames1[i:i + batch_size], device), _images(frames2[i:i + batch_size], device), boxes=boxes)
             out[i:i + batch_size] = flow.permute(0, 2, 3, 1).cpu().numpy()
     return out
 

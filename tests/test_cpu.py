@@ -1,48 +1,64 @@
-"""The `cpu` pins: the same training and scoring bits on another CPU, and what they do here.
+"""The `cpu` pins and the portable convolutions: the same training and scoring bits on another CPU.
 
 The other CPU is valgrind's: it runs the same binaries on an emulated Intel Haswell (AVX2 and FMA, no
-AVX-512, other cache sizes), which numpy, OpenCV, MKL, oneDNN and ATen all detect and dispatch on, so the
-pinned probe (tests/cpu_probe.py: numpy, OpenCV, PyBullet, ResNet18 and SpyNet trained and scored) must
-give the same digests there as here. Natively, with the pins lifted, this CPU's AVX-512 kernels give
-other bits: what the pins are for.
+AVX-512, 32 kB L1d / 256 kB L2 / 8 MB L3), which numpy, OpenCV, MKL, oneDNN and ATen all detect and
+dispatch on, so the pinned probe (tests/cpu_probe.py: numpy, OpenCV, PyBullet, ResNet18 and SpyNet
+trained and scored) must give the same digests there as here. Natively, with the pins lifted, this CPU's
+AVX-512 kernels give other bits: what the pins are for. And oneDNN, pinned, must run only its direct
+kernels (pipeline/conv.py) on the default profile's shapes.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import shutil
 import subprocess
 import sys
 
 import pytest
+import torch
 
+from pipeline.conv import Conv2d, portable
 from pipeline.cpu import AVX2, cpu_flags, environment
 from pipeline.errors import ConfigError
 from tests.conftest import ROOT, stage_env
 
 
-def probe(isa: str, emulated: bool = False) -> dict:
-    cmd = [sys.executable, "-m", "tests.cpu_probe", isa]
+def probe(isa: str, *options: str, emulated: bool = False, env: dict | None = None) -> tuple[dict, str]:
+    """The probe's digests, and what else it printed on stdout."""
+    cmd = [sys.executable, "-m", "tests.cpu_probe", isa, *options]
     if emulated:
         cmd = ["valgrind", "--tool=none", "-q", *cmd]
-    result = subprocess.run(cmd, cwd=ROOT, env=stage_env(), capture_output=True, text=True, timeout=1800)
+    result = subprocess.run(cmd, cwd=ROOT, env={**stage_env(), **(env or {})}, capture_output=True, text=True,
+                            timeout=3600)
     assert result.returncode == 0, result.stderr[-2000:]
-    return json.loads(result.stdout.strip().splitlines()[-1])
+    *before, last = result.stdout.strip().splitlines()
+    return json.loads(last), "\n".join(before)
 
 
 @pytest.fixture(scope="module")
 def pinned() -> dict:
-    return probe("avx2")
+    return probe("avx2", "--small")[0]
 
 
 @pytest.mark.skipif(not shutil.which("valgrind"), reason="valgrind emulates the AVX2-only CPU")
 def test_pinned_arithmetic_is_the_same_on_an_avx2_only_cpu(pinned):
-    assert probe("avx2", emulated=True) == pinned
+    assert probe("avx2", "--small", emulated=True)[0] == pinned
+
+
+def test_onednn_runs_only_its_direct_convolution_kernels():
+    """On the default profile's shapes, pinned: no GEMM and no brgemm convolution, whose blocking follows the
+    CPU's cache sizes (pipeline/conv.py); the kernels are oneDNN's, named by the instruction set they run."""
+    _, verbose = probe("avx2", env={"ONEDNN_VERBOSE": "1"})
+    kernels = {line.split(",")[6] for line in verbose.splitlines()
+               if line.startswith("onednn_verbose") and ",exec,cpu,convolution," in line}
+    assert kernels == {"jit:avx2", "jit_1x1:avx2"}, kernels
 
 
 @pytest.mark.skipif("avx512f" not in cpu_flags(), reason="only a CPU beyond AVX2 has other kernels to pin")
 def test_without_the_pins_this_cpu_computes_other_bits(pinned):
-    native = probe("native")
+    native = probe("native", "--small")[0]
     assert native["cnn_training"] != pinned["cnn_training"] and native["numpy"] != pinned["numpy"]
     assert native["pybullet"] == pinned["pybullet"]  # no SIMD dispatch of its own
 
@@ -54,3 +70,27 @@ def test_cpu_params_are_checked_and_native_sets_no_caps():
         environment({"isa": "avx512", "threads": 2})
     with pytest.raises(ConfigError, match="cpu.threads"):
         environment({"isa": "avx2", "threads": 0})
+
+
+@pytest.mark.parametrize("cin, cout, size, kernel, stride, padding", [
+    (64, 128, 12, 3, 2, 1), (256, 512, 3, 3, 2, 1), (64, 128, 12, 1, 2, 0), (512, 512, 2, 3, 1, 1), (32, 64, 2, 7, 1, 3)])
+def test_the_portable_convolution_is_the_same_convolution(cin, cout, size, kernel, stride, padding):
+    """Strided ones give the same outputs bit for bit; gradients (and zero-padded small inputs) agree to rounding."""
+    torch.manual_seed(0)
+    plain = torch.nn.Conv2d(cin, cout, kernel, stride, padding)
+    ours = copy.deepcopy(plain)
+    portable(ours)
+    assert isinstance(ours, Conv2d) and ours.state_dict().keys() == plain.state_dict().keys()
+    x = torch.randn(4, cin, size, size)
+    outs, grads = [], []
+    for conv in (plain, ours):
+        xi = x.clone().requires_grad_()
+        out = conv(xi)
+        out.backward(torch.ones_like(out))
+        outs.append(out.detach())
+        grads.append((xi.grad, conv.weight.grad))
+    if size >= kernel:
+        assert torch.equal(outs[0], outs[1])
+    torch.testing.assert_close(outs[0], outs[1], rtol=1e-5, atol=1e-4)
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-3)

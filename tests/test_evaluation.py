@@ -6,11 +6,13 @@ import torch
 
 from pipeline.camera import Camera
 from pipeline.cnn import build_model, load_checkpoint, save_checkpoint
-from pipeline.deanimate import Deanimator
+from pipeline.cnn_inputs import flow_boxes, proposal_input
+from pipeline.deanimate import Deanimator, start_flows
 from pipeline.errors import DataError
 from pipeline.generate import simulate
 from pipeline.physics import Ball, World
 from pipeline.scene import label_table
+from pipeline.spynet import SpyNet
 from tests.conftest import composed
 
 
@@ -126,3 +128,27 @@ def test_our_labels_weigh_the_cnn_by_the_motion_and_the_size_in_mass_friction():
     probs[1, [0, 1, 4]] = [0.55, 0.2, 0.25]   # and a radius of 0.04 more likely than the 0.07 measured
     np.testing.assert_array_equal(thesis.label(probs, circles, colours), [1, 0])
     np.testing.assert_array_equal(ours.label(probs, circles, colours), [4, 1])  # high, then low and the size seen
+
+
+def test_spynet_in_the_boxes_the_cnn_reads_gives_the_cnns_inputs_of_whole_frames(sims):
+    """Ours runs SpyNet's finest level only around its proposals (flow_boxes): the CNN's inputs are
+    the same arrays as from the whole frames' flows, on rendered frames of several windows."""
+    params, runs = sims
+    torch.manual_seed(0)
+    spynet = SpyNet(levels=int(params["flow"]["spynet"]["levels"])).eval()
+    meta = {"kind": "buffer_flow", "crop": 128, "size": 48, "labels": label_table("mass", params["world"])}
+    info, _, frames, _ = runs[1]
+    d = Deanimator(build_model(13, len(meta["labels"])), meta, params, Camera.from_json(info["camera"]), info["fps"],
+                   "spynet", "ours", spynet)
+    compared = 0
+    for t in (0, 12, 30):
+        window = frames[t + 1:t + 4]
+        circles = d.predict(window, 1).circles
+        whole, _ = start_flows(window, "spynet", params["flow"], d.spynet, forward=[0, 1])()
+        boxed, _ = start_flows(window, "spynet", params["flow"], d.spynet, forward=[0, 1])(flow_boxes(circles, 256, 256))
+        assert not np.array_equal(whole[0], boxed[0])
+        for k in range(circles.shape[1]):
+            np.testing.assert_array_equal(proposal_input(window, [boxed[0], boxed[1]], circles[:, k], "buffer_flow", 128, 48),
+                                          proposal_input(window, [whole[0], whole[1]], circles[:, k], "buffer_flow", 128, 48))
+            compared += 1
+    assert compared >= 6

@@ -101,6 +101,25 @@ def test_forward_keeps_odd_sizes():
     assert out.shape == (3, 40, 52, 2) and out.dtype == np.float32
 
 
+@pytest.mark.parametrize("size", [(64, 64), (50, 70)])
+def test_flow_inside_boxes_is_the_whole_frames_flow(size, one_thread):
+    """Boxes at the image's edges and inside it, overlapping, one pixel, the whole image; sizes that
+    are and are not a multiple of 2^(levels-1): inside every box the flow equals the whole frame's,
+    bit for bit; outside, the finest level is skipped."""
+    torch.manual_seed(0)
+    model = SpyNet(levels=4).eval()
+    h, w = size
+    ones, twos, _ = shifted_pairs(2, max(size), seed=3)
+    ones, twos = ones[:, :h, :w], twos[:, :h, :w]
+    whole = flow_pairs(model, ones, twos)
+    boxes = [(0, 9, 0, 12), (h - 7, h, w - 20, w), (20, 31, 25, 40), (24, 36, 30, 45), (30, 31, 5, 6)]
+    for given in (boxes, [(0, h, 0, w)]):
+        part = flow_pairs(model, ones, twos, boxes=given)
+        for y0, y1, x0, x1 in given:
+            np.testing.assert_array_equal(part[:, y0:y1, x0:x1], whole[:, y0:y1, x0:x1])
+    assert not np.array_equal(flow_pairs(model, ones, twos, boxes=boxes), whole)
+
+
 def test_training_learns_translations(one_thread):
     """The training loop's wiring (pyramid targets, scales, sign, coarse to fine) on a tiny budget.
 
