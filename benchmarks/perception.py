@@ -1,5 +1,8 @@
 """Perception cost at 256x256: milliseconds per flow pair for each method, and per detected frame.
 
+SpyNet also runs as our estimator runs it in evaluate: its finest level only in the boxes the CNN
+reads around the spheres our detector finds in the pair's first frame (`flow_boxes`).
+
 Baselines measured in the same run: Farnebäck on full-size frames for flow (the thesis's) and the
 thesis's SimpleBlobDetector for detection; ratios are against them. `--isa` pins the arithmetic as
 the stages do (avx2, the default) or not (native).
@@ -34,6 +37,7 @@ def main(args: argparse.Namespace) -> None:
     import numpy as np
     import torch
 
+    from pipeline.cnn_inputs import flow_boxes
     from pipeline.detection import detect, detect_thesis
     from pipeline.flow import farneback, gray, spynet_flows
     from pipeline.generate import simulate
@@ -51,8 +55,12 @@ def main(args: argparse.Namespace) -> None:
             for s in (1.0, float(fb["scale"]))]
     for s in (1.0, scale):
         rows.append((f"spynet scale {s}", per_call_ms(lambda p: spynet_flows(model, p[0][None], p[1][None], s), pairs)))
+    boxed = [(*p, flow_boxes(np.stack([detect(frames[i])] * 2), *g.shape[1:])) for i, p in enumerate(pairs)]
+    rows.append((f"spynet scale {scale}, boxes", per_call_ms(
+        lambda p: spynet_flows(model, p[0][None], p[1][None], scale, boxes=p[2]), boxed)))
     base = rows[0][1]
-    print(f"flow, ms per pair at 256x256 ({args.pairs} pairs, cpu.isa {args.isa}, {torch.get_num_threads()} torch threads)")
+    print(f"flow, ms per pair at 256x256 ({args.pairs} pairs, cpu.isa {args.isa}, {torch.get_num_threads()} torch threads;"
+          f" boxes: {np.mean([sum((y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in p[2]) for p in boxed]):.0f} px a pair)")
     for name, ms in rows:
         print(f"  {name:22s} {ms:8.1f} ms   ratio to farneback at full size (the thesis's) {ms / base:6.2f}")
     thesis = per_call_ms(detect_thesis, list(frames))

@@ -99,6 +99,10 @@ class Deanimator:
         self.cnn = for_inference(fuse_batch_norm(copy.deepcopy(cnn)), precision, prepacked=True)
         self.spynet = for_inference(copy.deepcopy(spynet), precision) if spynet is not None else None
         self.meta, self.params = meta, params
+        # Ours' CNN reads flow only under its proposals, so in float32 SpyNet refines only there
+        # (flow_boxes; ours' two pairs 35.0 -> 29.7 ms here). In bfloat16 the whole level is faster
+        # (13.1 against 15.2 ms: its kernels cost per call, not per pixel).
+        self.boxes = precision == "float32"
         self.camera, self.fps, self.flow, self.estimator = camera, fps, flow, estimator
         self.world = params["world"]
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
@@ -186,7 +190,7 @@ class Deanimator:
             proposals, timings["detection"] = propose(backward)
         else:  # ours reads no flow to detect: it detects while Farnebäck runs on the worker threads
             proposals, timings["detection"] = propose({})
-            forward, _ = flows(flow_boxes(proposals[0], *frames[0].shape[:2]))  # only what the CNN reads
+            forward, _ = flows(flow_boxes(proposals[0], *frames[0].shape[:2]) if self.boxes else None)
             timings["flow"] = time.perf_counter() - start
         circles, colours, v_ours, v_flow = proposals
         velocity_px = v_ours if self.estimator == "ours" else v_flow

@@ -55,11 +55,11 @@ def backward_warp(image: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
                          padding_mode="border", align_corners=True).to(image.dtype)
 
 
-MIN_BOX = 8  # pixels: a narrower box's last convolution, 1 px wide, summed in another order with AVX-512
+MIN_BOX = 8  # pixels: a narrower box's last convolution, 1 px wide, summed in another order under AVX-512
 
 
-def _at_least(span, n: int, size: int) -> tuple[int, int]:
-    """The span [lo, hi) grown evenly to n pixels or the whole of 0 .. size where it is shorter."""
+def _grown(span, n: int, size: int) -> tuple[int, int]:
+    """The span [lo, hi) grown evenly to n pixels (at least its length) inside 0 .. size, or all of it."""
     lo, hi = int(span[0]), int(span[1])
     grow = max(n - (hi - lo), 0)
     lo = max(min(lo - grow // 2, size - n), 0)
@@ -122,24 +122,32 @@ class SpyNet(nn.Module):
         x = torch.cat([one, backward_warp(two, up), up], dim=1)
         if boxes is None:
             return up + self.netBasic[k](x)
+        if not boxes:
+            return up
         convs = list(self.netBasic[k].netBasic)[::2]
         reach = 3 * len(convs)
         h, w = one.shape[2:]
         x = F.pad(x, (reach,) * 4)
-        out = up.clone()
-        for box in boxes:
-            (y0, y1), (x0, x1) = _at_least(box[:2], MIN_BOX, h), _at_least(box[2:], MIN_BOX, w)
-            t = x[..., y0:y1 + 2 * reach, x0:x1 + 2 * reach]
-            for i, conv in enumerate(convs):
-                t = F.conv2d(t, conv.weight, conv.bias)
-                if i + 1 < len(convs):
-                    m = reach - 3 * (i + 1)  # t covers rows y0 - m .. y1 + m, columns x0 - m .. x1 + m
-                    t = F.relu(t)
-                    t[..., :max(m - y0, 0), :] = 0
-                    t[..., max(h - y0 + m, 0):, :] = 0
-                    t[..., :max(m - x0, 0)] = 0
-                    t[..., max(w - x0 + m, 0):] = 0
-            out[..., y0:y1, x0:x1] = up[..., y0:y1, x0:x1] + t
+        # One size for all boxes (the largest, at least MIN_BOX), so they run as one batch: one call a
+        # convolution, as many as for the whole level.
+        bh = max(MIN_BOX, *(y1 - y0 for y0, y1, _, _ in boxes))
+        bw = max(MIN_BOX, *(x1 - x0 for _, _, x0, x1 in boxes))
+        spans = [(_grown(box[:2], bh, h), _grown(box[2:], bw, w)) for box in boxes]
+        out, n = up.clone(), x.shape[0]
+        t = torch.cat([x[..., y0:y1 + 2 * reach, x0:x1 + 2 * reach] for (y0, y1), (x0, x1) in spans])
+        for i, conv in enumerate(convs):
+            t = F.conv2d(t, conv.weight, conv.bias)
+            if i + 1 < len(convs):
+                m = reach - 3 * (i + 1)  # a box's t covers rows y0 - m .. y1 + m, columns x0 - m .. x1 + m
+                t = F.relu(t)
+                for j, ((y0, _), (x0, _)) in enumerate(spans):
+                    part = t[j * n:(j + 1) * n]
+                    part[..., :max(m - y0, 0), :] = 0
+                    part[..., max(h - y0 + m, 0):, :] = 0
+                    part[..., :max(m - x0, 0)] = 0
+                    part[..., max(w - x0 + m, 0):] = 0
+        for j, ((y0, y1), (x0, x1)) in enumerate(spans):
+            out[..., y0:y1, x0:x1] = up[..., y0:y1, x0:x1] + t[j * n:(j + 1) * n]
         return out
 
     def coarse_to_fine(self, ones: list[torch.Tensor], twos: list[torch.Tensor], boxes=None) -> torch.Tensor | None:

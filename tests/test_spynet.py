@@ -118,6 +118,8 @@ def test_flow_inside_boxes_is_the_whole_frames_flow(size, one_thread):
         for y0, y1, x0, x1 in given:
             np.testing.assert_array_equal(part[:, y0:y1, x0:x1], whole[:, y0:y1, x0:x1])
     assert not np.array_equal(flow_pairs(model, ones, twos, boxes=boxes), whole)
+    nothing = flow_pairs(model, ones, twos, boxes=[])  # no proposals: the coarser levels' flow alone
+    assert nothing.shape == whole.shape and np.isfinite(nothing).all()
 
 
 def test_training_learns_translations(one_thread):
