@@ -102,7 +102,7 @@ class Deanimator:
         # Ours' CNN reads flow only under its proposals, so in float32 SpyNet refines only there
         # (flow_boxes; ours' two pairs 35.0 -> 29.7 ms here). In bfloat16 the whole level is faster
         # (13.1 against 15.2 ms: its kernels cost per call, not per pixel).
-        self.boxes = precision == "float32"
+        self.boxes = spynet is not None and precision == "float32"
         self.camera, self.fps, self.flow, self.estimator = camera, fps, flow, estimator
         self.world = params["world"]
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])

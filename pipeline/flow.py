@@ -99,25 +99,16 @@ def spynet_flows(model, gray_a: np.ndarray, gray_b: np.ndarray, scale: float, ba
     boxes: (y0, y1, x0, x1) frame pixels where the flow will be read, or None for all of it: elsewhere
     SpyNet's finest level is skipped (`SpyNet.forward`), inside them the flow is the same.
     """
-    from pipeline.spynet import flow_pairs
+    from pipeline.spynet import flow_pairs, resized_boxes
 
     h, w = gray_a.shape[-2:]
     gray_a, gray_b = downscale(gray_a, scale), downscale(gray_b, scale)
-    if boxes is not None:  # the resized frames' pixels that the bilinear upscaling reads for each box
-        sh, sw = gray_a.shape[-2:]
-        boxes = [(_source(y0, h, sh) - 1, _source(y1 - 1, h, sh) + 3, _source(x0, w, sw) - 1, _source(x1 - 1, w, sw) + 3)
-                 for y0, y1, x0, x1 in boxes]  # a pixel more each side than it reads, for rounding
-        boxes = [(max(y0, 0), min(y1, sh), max(x0, 0), min(x1, sw)) for y0, y1, x0, x1 in boxes]
+    if boxes is not None:  # the resized frames' pixels that upscale_flows reads for each box
+        boxes = resized_boxes(boxes, (h, w), gray_a.shape[-2:])
     rgb_a = np.repeat(gray_a[..., None], 3, axis=-1)
     rgb_b = np.repeat(gray_b[..., None], 3, axis=-1)
     flows = upscale_flows(flow_pairs(model, rgb_a, rgb_b, batch_size=batch_size, boxes=boxes), h, w)
     return flows.astype(np.float32)
-
-
-def _source(i: int, n: int, m: int) -> int:
-    """The first of the two pixels of a length-m row that cv2.resize's INTER_LINEAR reads for pixel i of
-    the length-n row it makes (half-pixel centres)."""
-    return int(np.floor((i + 0.5) * m / n - 0.5))
 
 
 def save_flow(path: Path, starts: np.ndarray, pairs: np.ndarray, forward: np.ndarray, backward: np.ndarray) -> None:

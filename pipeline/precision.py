@@ -4,9 +4,9 @@ float32 is what the pipeline scores: the same bits on any CPU under the `cpu` pi
 option where the CPU computes it natively (AVX512-BF16 / AMX, oneDNN, channels-last): our ResNet18
 ~1.7x and SpyNet ~3.4x faster than float32 there, the CNN's label changed on 3 of 1920 test
 proposals and SpyNet's flows moved by 0.025-0.030 px (benchmarks/precision.py); elsewhere it would
-be emulated (slower) or refused by oneDNN, so it is refused before any work. A network of convolutions, pooling and linear layers alone
-(the ResNet) can also hold its bf16 weights in oneDNN's own layout (`prepacked`), reordered once
-rather than on every call: another ~1.5x on our ResNet18.
+be emulated (slower) or refused by oneDNN, so it is refused before any work. A network of convolutions,
+pooling and linear layers alone (the ResNet) can also hold its bf16 weights in oneDNN's own layout
+(`prepacked`), reordered once rather than on every call: another ~1.5x on our ResNet18.
 """
 
 from __future__ import annotations

@@ -55,6 +55,17 @@ def backward_warp(image: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
                          padding_mode="border", align_corners=True).to(image.dtype)
 
 
+def resized_boxes(boxes, size: tuple[int, int], source: tuple[int, int]) -> list[tuple[int, int, int, int]]:
+    """Boxes (y0, y1, x0, x1) of a bilinear resize's output of `size`, as the pixels of its `source` size
+    that they read (half-pixel centres, as cv2.INTER_LINEAR and F.interpolate without align_corners do),
+    a pixel more each side for rounding."""
+    def span(lo: int, hi: int, n: int, m: int) -> tuple[int, int]:
+        first = lambda i: math.floor((i + 0.5) * m / n - 0.5)  # noqa: E731  the first of the two it reads
+        return max(first(lo) - 1, 0), min(first(hi - 1) + 3, m)
+    (h, w), (sh, sw) = size, source
+    return [(*span(y0, y1, h, sh), *span(x0, x1, w, sw)) for y0, y1, x0, x1 in boxes]
+
+
 MIN_BOX = 8  # pixels: a narrower box's last convolution, 1 px wide, summed in another order under AVX-512
 
 
@@ -172,9 +183,8 @@ class SpyNet(nn.Module):
         if (hh, ww) != (h, w):
             one = F.interpolate(one, size=(hh, ww), mode="bilinear", align_corners=False)
             two = F.interpolate(two, size=(hh, ww), mode="bilinear", align_corners=False)
-            if boxes is not None:  # bilinear reads one pixel around: the boxes grow by it
-                boxes = [(max(int(y0 * hh / h) - 1, 0), min(math.ceil(y1 * hh / h) + 1, hh),
-                          max(int(x0 * ww / w) - 1, 0), min(math.ceil(x1 * ww / w) + 1, ww)) for y0, y1, x0, x1 in boxes]
+            if boxes is not None:  # the pixels of the resized flow that its resizing back reads
+                boxes = resized_boxes(boxes, (h, w), (hh, ww))
         flow = self.coarse_to_fine(self.pyramid(one), self.pyramid(two), boxes)
         if (hh, ww) != (h, w):
             flow = F.interpolate(flow, size=(h, w), mode="bilinear", align_corners=False)
@@ -254,7 +264,8 @@ def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_si
     out = np.empty((*frames1.shape[:3], 2), dtype=np.float32)
     with torch.no_grad():
         for i in range(0, len(frames1), batch_size):
-            flow = model(_images(frames1[i:i + batch_size], device), _images(frames2[i:i + batch_size], device), boxes=boxes)
+            flow = model(_images(frames1[i:i + batch_size], device), _images(frames2[i:i + batch_size], device),
+                         boxes=boxes)
             out[i:i + batch_size] = flow.permute(0, 2, 3, 1).cpu().numpy()
     return out
 
