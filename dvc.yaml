@@ -254,10 +254,19 @@ stages:
       - world
       - camera.sphere_segments
       - evaluate
-    metrics: &evaluate_metrics
+    # headline.json is what `dvc metrics diff` and `dvc exp show` show; the full files are one target away
+    # (`dvc metrics show metrics/mass/farneback/buffer_flow/ours.json`)
+    outs: &evaluate_outs
       - metrics/${item.setting}/${item.flow}/${item.input}/ours.json:
           cache: false
       - metrics/${item.setting}/${item.flow}/${item.input}/thesis.json:
+          cache: false
+      - metrics/${item.setting}/${item.flow}/${item.input}/compare.json:
+          cache: false
+      - metrics/${item.setting}/${item.flow}/${item.input}/val:
+          cache: false
+    metrics: &evaluate_metrics
+      - metrics/${item.setting}/${item.flow}/${item.input}/headline.json:
           cache: false
     plots: &evaluate_plots
       - metrics/${item.setting}/${item.flow}/${item.input}/ours_steps.csv:
@@ -275,6 +284,7 @@ stages:
     cmd: *evaluate_cmd
     deps: *evaluate_deps
     params: *evaluate_params
+    outs: *evaluate_outs
     metrics: *evaluate_metrics
     plots: *evaluate_plots
 
@@ -286,6 +296,7 @@ stages:
     cmd: *evaluate_cmd
     deps: *evaluate_deps
     params: *evaluate_params
+    outs: *evaluate_outs
     metrics: *evaluate_metrics
     plots: *evaluate_plots
 
@@ -321,7 +332,9 @@ stages:
       - stages/common.py
       - stages/paths.py
       - reference/thesis_results.json
+      - experiments/choices.json
       - metrics
+      - dvclive
       - models
     params:
       - cpu

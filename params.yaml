@@ -75,7 +75,6 @@ grid:
     - farneback
     inputs:
     - buffer
-    - buffer_flow-fullframe
 buffer:
   q: 3
   future: 20
@@ -87,15 +86,15 @@ generate:
   initial_spin: zero
   sims:
     train: 48
-    val: 12
-    test: 20
+    val: 24
+    test: 40
 flow:
   windows:
     train: 4
     val: 2
-    test: 4
+    test: 6
   backward_splits:
-  - test
+  - val
   farneback:
     scale: 0.5
     pyr_scale: 0.5
@@ -136,6 +135,8 @@ train:
   size: 48
 evaluate:
   precision: float32
+  timed_windows: 24
+  bootstrap: 2000
 cpu:
   isa: avx2
   threads: 2

@@ -74,7 +74,7 @@ def main() -> None:
         params = composed([f"generate.num_balls={n}"])
         data = []
         for i in range(args.sims):
-            info, states, frames, _ = simulate(params, setting, "test", i)
+            info, states, frames, _ = simulate(params, setting, "val", i)
             gt = ground_truth(info, states)
             data.extend((frames[j], gt[j]) for j in range(0, len(frames), args.stride))
         base = None

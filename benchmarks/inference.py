@@ -43,7 +43,7 @@ def main(args: argparse.Namespace) -> None:
     meta = {"kind": "buffer_flow", "crop": int(tr["crop"]), "size": int(tr["size"]), "labels": labels}
     cnn = build_model(3 * q + 2 * (q - 1), len(labels)).eval()
     spynet = SpyNet(levels=int(params["flow"]["spynet"]["levels"])).eval() if args.flow == "spynet" else None
-    runs = [simulate(params, "mass", "test", i) for i in range(args.sims)]
+    runs = [simulate(params, "mass", "val", i) for i in range(args.sims)]
     camera = Camera.from_json(runs[0][0]["camera"])
     fps = int(runs[0][0]["fps"])
     windows = [[frames[t + 1 + i] for i in range(q)] for _, _, frames, _ in runs for t in range(0, 36, 6)]

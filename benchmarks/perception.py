@@ -45,7 +45,7 @@ def main(args: argparse.Namespace) -> None:
     from tests.conftest import composed
 
     params = composed(["camera.width=256", "camera.height=256"])
-    _, _, frames, _ = simulate(params, "mass", "test", 0)
+    _, _, frames, _ = simulate(params, "mass", "val", 0)
     g = gray(np.stack(frames))
     pairs = [(g[i], g[i + 1]) for i in range(args.pairs)]
     model = SpyNet(levels=int(params["flow"]["spynet"]["levels"])).eval()

@@ -1,8 +1,8 @@
 """What bfloat16 (the speed option) changes against float32 (what the pipeline scores), on this CPU.
 
-Needs a pipeline run (`make run`): for each setting it rebuilds the test split's CNN inputs from the
+Needs a pipeline run (`make run`): for each setting it rebuilds the val split's CNN inputs from the
 committed proposals and flows and compares the CNN's labels in float32 and in bfloat16 (prepacked, as
-evaluate runs it), and SpyNet's flows on the test windows' pairs inside the sphere masks. Runs
+evaluate runs it), and SpyNet's flows on the val windows' pairs inside the sphere masks. Runs
 unpinned (bf16 needs the native instruction set); the baseline is float32 on the same CPU, same run.
 The speed of each is benchmarks/inference.py's.
 
@@ -35,7 +35,7 @@ from stages.train import build_dataset  # noqa: E402
 def labels(params: dict, setting: str, flow: str) -> tuple[int, int, float, float]:
     """(proposals, labels that differ, float32 accuracy, bf16 accuracy)."""
     cnn, _ = load_checkpoint(paths.model(setting, flow, MAIN_INPUT), setting, MAIN_INPUT)
-    x, y = build_dataset(setting, flow, "test", params, MAIN_INPUT, params["train"], progress=False)
+    x, y = build_dataset(setting, flow, "val", params, MAIN_INPUT, params["train"], progress=False)
     fused = fuse_batch_norm(cnn)
     nets = {p: for_inference(copy.deepcopy(fused), p, prepacked=True) for p in ("float32", "bfloat16")}
     with torch.inference_mode():  # three proposals a call, as in a window
@@ -45,13 +45,13 @@ def labels(params: dict, setting: str, flow: str) -> tuple[int, int, float, floa
 
 
 def flows(params: dict, setting: str, sims: int) -> tuple[float, float, float]:
-    """SpyNet on the test pairs, inside the masks: (mean |bf16 - float32| px, EPE float32, EPE bf16)."""
+    """SpyNet on the val pairs, inside the masks: (mean |bf16 - float32| px, EPE float32, EPE bf16)."""
     model = load_spynet(paths.SPYNET)
     nets = {p: for_inference(copy.deepcopy(model), p) for p in ("float32", "bfloat16")}
     scale = float(params["flow"]["spynet"]["scale"])
     diff, epe = [], {"float32": [], "bfloat16": []}
-    for sim_dir in sim_dirs(paths.sims(setting, "test"))[:sims]:
-        firsts = load_flow(paths.flows(setting, "spynet", "test") / f"{sim_dir.name}.npz")["pairs"]
+    for sim_dir in sim_dirs(paths.sims(setting, "val"))[:sims]:
+        firsts = load_flow(paths.flows(setting, "spynet", "val") / f"{sim_dir.name}.npz")["pairs"]
         ids = sorted(set(firsts.tolist()) | set((firsts + 1).tolist()))
         sim = load_simulation(sim_dir, frame_ids=ids)
         at = {j: k for k, j in enumerate(ids)}
@@ -71,21 +71,21 @@ def flows(params: dict, setting: str, sims: int) -> tuple[float, float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--sims", type=int, default=10, help="test simulations per setting for the flows")
+    parser.add_argument("--sims", type=int, default=10, help="val simulations per setting for the flows")
     args = parser.parse_args()
     missing = bf16_missing()
     if missing:
         sys.exit(f"bfloat16 does not run natively here: {missing}")
     params = load_params("params.yaml")
     torch.set_num_threads(int(params["cpu"]["threads"]))
-    print("CNN labels on the test split's matched proposals (our detector), float32 against bfloat16:")
+    print("CNN labels on the val split's matched proposals (our detector), float32 against bfloat16:")
     print("| setting | flow | proposals | labels that differ | accuracy float32 | accuracy bf16 |")
     print("| --- | --- | --- | --- | --- | --- |")
     for setting in params["grid"]["settings"]:
         for flow in params["grid"]["flows"]:
             n, differ, a32, a16 = labels(params, setting, flow)
             print(f"| {setting} | {flow} | {n} | {differ} | {a32:.4f} | {a16:.4f} |")
-    print(f"\nSpyNet on the test windows' pairs ({args.sims} simulations a setting), inside the sphere masks (px):")
+    print(f"\nSpyNet on the val windows' pairs ({args.sims} simulations a setting), inside the sphere masks (px):")
     print("| setting | mean \\|bf16 - float32\\| | EPE float32 | EPE bf16 |")
     print("| --- | --- | --- | --- |")
     for setting in params["grid"]["settings"]:

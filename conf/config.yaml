@@ -19,12 +19,12 @@ grid:
     settings: [friction]
     flows: [farneback, spynet]
     inputs: [flow]
-  # ... and inputs that do not depend on the flow method: the buffer only, and the
-  # full frame resized instead of the crop (what cropping costs).
+  # ... and the buffer only, an input that does not depend on the flow method. (What the crop costs against
+  # the full frame, `buffer_flow-fullframe`, is measured on val by experiments/choices.py.)
   variants:
     settings: [friction]
     flows: [farneback]
-    inputs: [buffer, buffer_flow-fullframe]
+    inputs: [buffer]
 
 # The frames a prediction sees (t+1 .. t+q) and how far ahead it is scored.
 buffer:
@@ -39,15 +39,17 @@ generate:
   initial_spin: zero    # zero (spheres slide, then roll) | rolling (omega = z x v / r)
   sims:
     train: 48
-    val: 12
-    test: 20
+    val: 24             # 48 windows, 144 spheres: what every tuned constant is chosen on
+    test: 40            # 240 windows, 720 spheres: scored once, for the report
 
 flow:
   windows:              # buffer windows per simulation, drawn uniformly from the valid starts
     train: 4
     val: 2
-    test: 4             # 20 sims x 4 windows x 3 spheres: a label accuracy good to about +-0.02
-  backward_splits: [test]  # splits that also store backward flows: only the thesis's backtracking reads them
+    test: 6             # the bootstrap resamples whole simulations, so 6 windows of one count as one draw
+  # Splits that also store backward flows: only the thesis's backtracking reads them, for its proposals' scores
+  # (the evaluate stage computes every flow from the raw frames; on test that would double the flow stage's work).
+  backward_splits: [val]
   farneback:            # OpenCV's standard parameters, on frames resized by `scale`
     scale: 0.5          # 256 -> 128 px: displacements halve into the pyramid's reach (1.0: the thesis)
     pyr_scale: 0.5
@@ -86,6 +88,8 @@ train:
 # De-animating a test window (evaluate, report).
 evaluate:
   precision: float32    # the CNN and SpyNet at test time; bfloat16 (faster, needs cpu.isa: native and AVX512-BF16 or AMX)
+  timed_windows: 24     # test windows timed apart, on an otherwise idle machine (the scoring runs in parallel)
+  bootstrap: 2000       # resamples of whole simulations for every 95% interval
 
 # The arithmetic of every stage (pipeline/cpu.py): which instruction set numpy, OpenCV, OpenBLAS, MKL and
 # torch may use, and torch's threads. avx2: the same bits on any x86-64 CPU with AVX2; native: this CPU's.

@@ -62,6 +62,12 @@ def environment(cpu: dict) -> dict[str, str]:
     return {**env, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
 
 
+# Workers that share the cores (joblib's, stages/common.py) wait for OpenMP work asleep: spinning, two
+# evaluate workers of two torch threads each took 84 s for what one process did in 13 s (28 s asleep).
+# Only the workers: the timed predictions in the stage's own process spin (asleep they took 78 against 55 ms).
+WORKERS = {"OMP_WAIT_POLICY": "PASSIVE"}
+
+
 def pin(cpu: dict) -> None:
     """Set the environment for `cpu` in this process (and its children), before the libraries load."""
     os.environ.update(environment(cpu))

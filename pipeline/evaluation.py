@@ -1,4 +1,4 @@
-"""Scoring de-animation: detection, labels, reconstruction, future error, time.
+"""Scoring de-animation: detection, labels, reconstruction, future error, time, and their uncertainty.
 
 Errors follow the thesis: mean L1 of (x, y) in pixels (eq. 4.16) and of velocity in
 pixels per frame (eq. 4.19) over matched spheres, at each future step 1..future;
@@ -8,6 +8,10 @@ rollouts isolate the error sources: from the exact true state (the physics round
 trip), from the true linear state with the rolling spin, and from the true state
 with the estimator's labels (`gt_state_cnn_labels`: for ours, the CNN weighed by the motion,
 the size and the colour).
+
+A Score is kept per simulation: every scored number is a function of per-simulation sums
+(`Score.terms`), so a bootstrap over simulations (`bootstrap`) resamples whole simulations,
+paired (the same draws for both estimators), in a few array operations.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from pipeline.physics import rolling_spin
 
 REPORT_STEPS = (1, 5, 10, 20)
 REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels")
+HIGHER_BETTER = ("detection.accuracy", "detection.recall", "detection.precision", "detection.f1",
+                 "detection.miou", "label_accuracy", "label_accuracy_cnn")
 
 
 class StepErrors:
@@ -35,6 +41,11 @@ class StepErrors:
         for w in range(1, len(self.pos)):
             self.pos[w] += mean_l1(pos[w], pos_true[:, w]).tolist()
             self.vel[w] += mean_l1(vel[w], vel_true[:, w]).tolist()
+
+    def merge(self, other: "StepErrors") -> None:
+        for mine, theirs in ((self.pos, other.pos), (self.vel, other.vel)):
+            for w in range(len(mine)):
+                mine[w] += theirs[w]
 
     def summary(self, steps=None) -> dict:
         steps = steps or range(1, len(self.pos))
@@ -56,12 +67,37 @@ class StepErrors:
 
 
 class Score:
-    """One estimator's tallies over the test windows."""
+    """One estimator's tallies over windows (one simulation's, or merged over a split)."""
 
     def __init__(self, future: int):
         self.tally, self.errors = DetectionTally(), StepErrors(future)
         self.refs = {name: StepErrors(future) for name in REFERENCES}
-        self.label_hits, self.cnn_hits, self.recon, self.timings, self.elapsed = [], [], [], [], []
+        self.label_hits, self.cnn_hits, self.recon = [], [], []
+
+    def merge(self, other: "Score") -> None:
+        self.tally.tp += other.tally.tp
+        self.tally.fp += other.tally.fp
+        self.tally.fn += other.tally.fn
+        self.tally.ious += other.tally.ious
+        self.errors.merge(other.errors)
+        for name, ref in self.refs.items():
+            ref.merge(other.refs[name])
+        self.label_hits += other.label_hits
+        self.cnn_hits += other.cnn_hits
+        self.recon += other.recon
+
+    def terms(self) -> dict[str, list[float]]:
+        """The sums every scored number is a function of (STATISTICS), for one simulation."""
+        t = self.tally
+        out = {"detection": [t.tp, t.fp, t.fn, float(np.sum(t.ious))],
+               "label_accuracy": [float(np.sum(self.label_hits)), len(self.label_hits)],
+               "label_accuracy_cnn": [float(np.sum(self.cnn_hits)), len(self.cnn_hits)],
+               "recon_mse": [float(np.sum(self.recon)), len(self.recon)]}
+        for what, lists in (("position_error", self.errors.pos), ("velocity_error", self.errors.vel)):
+            for k in REPORT_STEPS:
+                e = np.asarray(lists[k], dtype=float)
+                out[f"{what}.{k}"] = [float(e.sum()), float((e * e).sum()), e.size]
+        return out
 
     def metrics(self, mm_per_px: float) -> dict:
         return {
@@ -70,13 +106,91 @@ class Score:
             "label_accuracy_cnn": float(np.mean(self.cnn_hits)) if self.cnn_hits else 0.0,  # the CNN alone
             "recon_mse": float(np.mean(self.recon)),
             **self.errors.summary(REPORT_STEPS),
-            "inference_s": {**mean_sd(self.elapsed),  # wall time; ours overlaps its flow and detection
-                            "breakdown": {k: float(np.mean([t[k] for t in self.timings])) for k in self.timings[0]}},
-            "windows": len(self.timings),
+            "windows": len(self.recon),
             "matched_spheres": len(self.label_hits),
             "mm_per_px": mm_per_px,
             "reference": {name: ref.summary(REPORT_STEPS) for name, ref in self.refs.items()},
         }
+
+
+def _ratio(num, den):
+    return np.divide(num, den, out=np.zeros_like(num, dtype=float), where=den > 0)
+
+
+def _detection(key: str):
+    def stat(s):  # s (..., 4): TP, FP, FN, summed IoU of the true positives
+        tp, fp, fn, iou = np.moveaxis(s, -1, 0)
+        return {"accuracy": _ratio(tp, tp + fp + fn), "recall": _ratio(tp, tp + fn), "precision": _ratio(tp, tp + fp),
+                "f1": _ratio(2 * tp, 2 * tp + fp + fn), "miou": _ratio(iou, tp)}[key]
+    return stat
+
+
+def _mean(s):
+    return _ratio(s[..., 0], s[..., -1])
+
+
+def _sd(s):
+    n = np.maximum(s[..., 2], 1)
+    return np.sqrt(np.maximum(s[..., 1] / n - (s[..., 0] / n) ** 2, 0.0))
+
+
+# name -> (the Score.terms entry it reads, the function of its summed terms)
+STATISTICS = {**{f"detection.{k}": ("detection", _detection(k)) for k in ("accuracy", "recall", "precision", "f1", "miou")},
+              "label_accuracy": ("label_accuracy", _mean), "label_accuracy_cnn": ("label_accuracy_cnn", _mean),
+              "recon_mse": ("recon_mse", _mean),
+              **{f"{what}.{k}": (f"{what}_error.{k}", _mean) for what in ("position", "velocity") for k in REPORT_STEPS},
+              **{f"{what}_sd.{k}": (f"{what}_error.{k}", _sd) for what in ("position", "velocity") for k in REPORT_STEPS}}
+
+
+def bootstrap(terms: dict[str, list[dict]], draws: int, seed: int, level: float = 0.95) -> dict:
+    """Paired bootstrap over simulations: terms {estimator: [Score.terms() of each simulation]} (the same
+    simulations in the same order for every estimator). For every statistic: each estimator's value and
+    its `level` interval, and for the first estimator against each other one the difference with its
+    interval and a verdict (`<first>_minus_<other>`): `better` or `worse` (for an SD `smaller` or `larger`)
+    only where the interval excludes zero, else `no difference measured`."""
+    names = list(terms)
+    n = len(terms[names[0]])
+    weights = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=draws).astype(float)  # (B, S)
+    lo, hi = 100 * (1 - level) / 2, 100 * (1 + level) / 2
+    out = {}
+    for stat, (key, fn) in STATISTICS.items():
+        values, draws_of = {}, {}
+        for name in names:
+            per_sim = np.array([t[key] for t in terms[name]], dtype=float)  # (S, K)
+            values[name] = float(fn(per_sim.sum(0)))
+            draws_of[name] = fn(weights @ per_sim)
+        row = {name: {"value": values[name], "ci": np.percentile(draws_of[name], [lo, hi]).tolist()} for name in names}
+        for other in names[1:]:
+            diff = draws_of[names[0]] - draws_of[other]
+            ci = np.percentile(diff, [lo, hi]).tolist()
+            sign = 1 if stat in HIGHER_BETTER else -1
+            verdict = ("better" if sign * ci[0] > 0 else "worse") if ci[0] > 0 or ci[1] < 0 else "no difference measured"
+            if stat.split(".")[0].endswith("_sd"):
+                verdict = {"better": "smaller", "worse": "larger"}.get(verdict, verdict)
+            row[f"{names[0]}_minus_{other}"] = {"value": values[names[0]] - values[other], "ci": ci, "verdict": verdict}
+        out[stat] = row
+    return out
+
+
+def timing(timed: dict[str, list], draws: int, seed: int, level: float = 0.95) -> dict:
+    """Time per prediction from the timed pass ({estimator: [Prediction]}, the same windows): mean, SD, the
+    breakdown, and the paired bootstrap over windows of the first estimator against each other one."""
+    names = list(timed)
+    elapsed = {name: np.array([p.elapsed for p in preds]) for name, preds in timed.items()}
+    n = len(elapsed[names[0]])
+    weights = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=draws) / n
+    lo, hi = 100 * (1 - level) / 2, 100 * (1 + level) / 2
+    out = {name: {**mean_sd(elapsed[name]), "ci": np.percentile(weights @ elapsed[name], [lo, hi]).tolist(),
+                  "windows": n,
+                  "breakdown": {k: float(np.mean([p.timings[k] for p in timed[name]])) for k in timed[name][0].timings}}
+           for name in names}
+    for other in names[1:]:
+        diff = weights @ (elapsed[names[0]] - elapsed[other])
+        ci = np.percentile(diff, [lo, hi]).tolist()
+        verdict = ("better" if ci[1] < 0 else "worse") if ci[0] > 0 or ci[1] < 0 else "no difference measured"
+        out[f"{names[0]}_minus_{other}"] = {"value": float(elapsed[names[0]].mean() - elapsed[other].mean()), "ci": ci,
+                                        "verdict": verdict}
+    return out
 
 
 def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict, t: int, q: int, future: int) -> None:
@@ -97,11 +211,7 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
               for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
     for name, deanimator in deanimators.items():
         score = scores[name]
-        if not score.timings:  # warm-up: first calls allocate (oneDNN, OpenCV); time the steady state
-            deanimator.predict(buffer, future)
         pred = deanimator.predict(buffer, future)
-        score.timings.append(pred.timings)
-        score.elapsed.append(pred.elapsed)
         pairs = score.tally.add(np.column_stack([pos_px[:, last], radii_px[:, last]]), pred.circles[-1])
         if pairs:
             g = np.array([p[0] for p in pairs])
@@ -117,3 +227,16 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
                                                                   orientations=exact[3])[0]}
         for ref, states in rolled.items():
             score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px])
+
+
+def timed_predictions(deanimators: dict, buffers: list[list[np.ndarray]], future: int) -> dict[str, list]:
+    """{estimator: [Prediction]} for each buffer, the estimators alternating, after one warm-up call each
+    (first calls allocate: oneDNN, OpenCV): the steady-state time per prediction, measured apart from the
+    scoring so that nothing else competes for the cores."""
+    for deanimator in deanimators.values():
+        deanimator.predict(buffers[0], future)
+    out = {name: [] for name in deanimators}
+    for buffer in buffers:
+        for name, deanimator in deanimators.items():
+            out[name].append(deanimator.predict(buffer, future))
+    return out

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.cnn_inputs import FULL_FRAME, INPUTS, MAIN_INPUT
+from pipeline.cnn_inputs import INPUTS, MAIN_INPUT
 from pipeline.deanimate import ESTIMATORS
 from pipeline.evaluation import REPORT_STEPS
+from pipeline.scene import SCORED_SPLITS
 
 STEPS = tuple(str(k) for k in REPORT_STEPS)  # the keys of the metrics files
 
@@ -23,6 +24,25 @@ def fmt(x, digits=4) -> str:
 
 def mean_pm_sd(m: dict) -> str:
     return f"{fmt(m['mean'], 2)} ± {fmt(m['sd'], 2)}"
+
+
+def with_ci(row: dict | None, digits=4) -> str:
+    """A value with its 95% interval, from a compare.json entry ({"value": v, "ci": [lo, hi]})."""
+    if not row:
+        return "—"
+    lo, hi = row["ci"]
+    return f"{fmt(row['value'], digits)} [{fmt(lo, digits)}, {fmt(hi, digits)}]"
+
+
+MARK = {"better": "**better**", "worse": "**worse**", "smaller": "**smaller**", "larger": "**larger**",
+        "no difference measured": "≈"}
+
+
+def stat(res, setting, flow, kind=MAIN_INPUT, split="test", name="", estimator="ours") -> dict | None:
+    """One statistic's row of compare.json: for an estimator ({"value", "ci"}) or the difference
+    (estimator `ours_minus_thesis`: {"value", "ci", "verdict"})."""
+    c = res.compare(setting, flow, kind, split)
+    return c[name][estimator] if c and name in c else None
 
 
 def table(header: list[str], rows: list[list]) -> str:
@@ -41,10 +61,15 @@ def header(params: dict, res, published: dict) -> list[str]:
     return ["# Results", "",
             f"Profile sizes: {params['generate']['sims']} simulations per split, "
             f"{params['camera']['width']}x{params['camera']['height']} px, {params['generate']['num_balls']} spheres, "
-            f"q = {params['buffer']['q']}, {params['flow']['windows']['test']} test windows per simulation drawn "
-            f"uniformly from all valid starts. `ours` and `thesis` are two estimators run side by side on the same "
-            f"data with the same CNN; `published` is the thesis's own number (another draw of simulations, a GPU).",
-            "", "Regenerate with `dvc repro` (this file is the `report` stage's output).", ""]
+            f"q = {params['buffer']['q']}, windows per simulation drawn uniformly from all valid starts: "
+            f"{params['flow']['windows']['val']} (val), {params['flow']['windows']['test']} (test). `ours` and `thesis` "
+            f"are two estimators run side by side on the same data with the same CNN; `published` is the thesis's own "
+            f"number (another draw of simulations, a GPU), shown as published.", "",
+            "Every choice of a constant was made on the val split (\"How choices were made\"); the tables report the "
+            "test split, scored once. Brackets are 95% intervals from a bootstrap over whole test simulations "
+            f"({params['evaluate']['bootstrap']} resamples), paired where two estimators are compared (the same "
+            "resampled windows for both); a difference is called better or worse only where its interval excludes "
+            "zero.", "", "Regenerate with `dvc repro` (this file is the `report` stage's output).", ""]
 
 
 def detection_table(params: dict, res, published: dict) -> list[str]:
@@ -56,10 +81,9 @@ def detection_table(params: dict, res, published: dict) -> list[str]:
     rows = []
     for s in params["grid"]["settings"]:
         for est in ESTIMATORS:
-            m = res.eval(s, f0, estimator=est)
-            if m:
-                d = m["detection"]
-                rows.append([s, est, *(fmt(d[k]) for k in ("accuracy", "recall", "precision", "f1", "miou"))])
+            if res.eval(s, f0, estimator=est):
+                rows.append([s, est, *(with_ci(stat(res, s, f0, name=f"detection.{k}", estimator=est))
+                                       for k in ("accuracy", "recall", "precision", "f1", "miou"))])
         p = published["detection"].get(s)
         if p:
             rows.append([s, "published", *(fmt(p[k]) for k in ("accuracy", "recall", "precision", "f1", "miou"))])
@@ -71,17 +95,17 @@ def proposal_table(params: dict, res, published: dict) -> list[str]:
     for s in params["grid"]["settings"]:
         for flow in params["grid"]["flows"]:
             pm = res.proposals(s, flow)
-            if not pm:
-                continue
-            for det in ("ours", "thesis"):
-                d = pm[det]
-                rows.append([s, flow, det, fmt(d["centre_error_px"]["mean"], 3), fmt(d["radius_error_px"]["mean"], 3),
+            for split, det in ((split, det) for split in SCORED_SPLITS for det in ("ours", "thesis")
+                               if pm and det in pm[split]):
+                d = pm[split][det]
+                rows.append([s, flow, split, det, fmt(d["centre_error_px"]["mean"], 3), fmt(d["radius_error_px"]["mean"], 3),
                              fmt(d["velocity_l1"]["ours"]["mean"], 3), fmt(d["velocity_l1"]["ours"]["median"], 3),
                              fmt(d["velocity_l1"]["flow"]["mean"], 3), fmt(d["velocity_l1"]["flow"]["median"], 3)])
     return ["Proposal quality at t+q over the matched proposals (pixels; velocity in pixels per frame, L1 against "
             "the true instantaneous velocity): our velocity estimator and the thesis's flow-at-centre one, for each "
-            "detector.", "",
-            table(["setting", "flow", "detector", "centre err", "radius err", "v ours mean", "v ours median",
+            "detector; the thesis's detector and flow velocity in the splits whose backward flows the flow stage "
+            f"stores ({', '.join(params['flow']['backward_splits'])}; Table 5.1 scores its detections on test).", "",
+            table(["setting", "flow", "split", "detector", "centre err", "radius err", "v ours mean", "v ours median",
                    "v flow mean", "v flow median"], rows), ""]
 
 
@@ -90,7 +114,7 @@ def reconstruction_table(params: dict, res, published: dict) -> list[str]:
     f0 = params["grid"]["flows"][0]
     rows = []
     for s in params["grid"]["settings"]:
-        rows.append([s, *(fmt((res.eval(s, f0, estimator=e) or {}).get("recon_mse")) for e in ESTIMATORS),
+        rows.append([s, *(with_ci(stat(res, s, f0, name="recon_mse", estimator=e)) for e in ESTIMATORS),
                      fmt(published["recon_mse"].get(s))])
     return ["## Reconstruction pixel MSE at t+q (Table 5.2)", "", table(["setting", *ESTIMATORS, "published"], rows), ""]
 
@@ -105,16 +129,17 @@ def time_label_table(params: dict, res, published: dict) -> list[str]:
             for e in ESTIMATORS:
                 m = res.eval(s, flow, estimator=e)
                 cells += [f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}" if m else "—",
-                          fmt(m["label_accuracy"]) if m else "—"]
+                          with_ci(stat(res, s, flow, name="label_accuracy", estimator=e))]
                 if e == "ours":
-                    cells.append(fmt(m["label_accuracy_cnn"]) if m else "—")
+                    cells.append(with_ci(stat(res, s, flow, name="label_accuracy_cnn", estimator=e)))
             cells += [f"{fmt(pub.get('time'))} ± {fmt(pub.get('time_sd'))}", fmt(pub.get("label_accuracy"))]
             rows.append(cells)
     head = ["setting", "flow"] + [h for e in ESTIMATORS
                                   for h in (f"time (s) {e}", f"label acc {e}", *(["CNN alone"] if e == "ours" else []))]
     return ["## Inference time and label accuracy (Table 5.3)", "",
-            "Time per prediction (flow + detection + CNN + physics, no rendering) on this machine's CPU; the thesis "
-            "timed a GTX 1060.", "",
+            f"Time per prediction (flow + detection + CNN + physics, no rendering) on this machine's CPU, over the "
+            f"first {params['evaluate']['timed_windows']} test windows with nothing else running; the thesis timed a "
+            "GTX 1060.", "",
             "`label acc ours` weighs the CNN's probabilities by how well each label's rolling friction, radius and "
             "colour explain the motion of the sphere's buffer centres, its circle and its colour; `CNN alone` is the "
             "CNN's own label on the same proposals; the thesis's estimator takes the CNN's label.", "",
@@ -140,11 +165,12 @@ def error_table(params: dict, res, published: dict) -> list[str]:
                     rows.append([s, flow, e, *(mean_pm_sd(m["position_error"][k]) for k in STEPS),
                                  *(mean_pm_sd(m["velocity_error"][k]) for k in STEPS)])
             if pub:
-                rows.append([s, flow, "published", *(fmt(v, 2) for v in pub["position"]),
-                             *(fmt(v, 2) for v in pub["velocity"])])
+                rows.append([s, flow, "published", *(f"{fmt(v, 2)} ± {fmt(d, 2)}" for v, d in
+                                                     zip(pub["position"], pub["position_sd"])),
+                             *(f"{fmt(v, 2)} ± {fmt(d, 2)}" for v, d in zip(pub["velocity"], pub["velocity_sd"]))])
     return ["## Position and velocity error at future steps (Tables 5.4 and 5.5)", "",
             "Mean L1 in pixels (position) and pixels per frame (velocity) over matched spheres, "
-            "± the standard deviation over spheres.", "",
+            "± the standard deviation over spheres (published: Table 5.4 ± Table 5.5).", "",
             table(["setting", "flow", "estimator", *(f"pos {k}" for k in STEPS), *(f"vel {k}" for k in STEPS)], rows), ""]
 
 
@@ -197,48 +223,151 @@ def ablation_table(params: dict, res, published: dict) -> list[str]:
                 m = res.eval(s, flow, kind, e)
                 if m:
                     rows.append([s, flow, kind, e, f"{fmt(m['inference_s']['mean'])} ± {fmt(m['inference_s']['sd'])}",
-                                 fmt(m["label_accuracy"]), fmt(m["label_accuracy_cnn"]),
+                                 with_ci(stat(res, s, flow, kind, name="label_accuracy", estimator=e)),
+                                 with_ci(stat(res, s, flow, kind, name="label_accuracy_cnn", estimator=e)),
                                  fmt(pub.get("label_accuracy"))])
     return ["## Input ablation (Table 5.6)", "",
             table(["setting", "flow", "CNN input", "estimator", "time (s)", "label acc", "CNN alone",
                    "published label acc"], rows), ""]
 
 
-def crop_table(params: dict, res, published: dict) -> list[str]:
-    var, tr = params["grid"]["variants"], params["train"]
-    rows = []
-    for s in var["settings"]:
-        for flow in var["flows"]:
-            for kind in var["inputs"]:
-                base = kind.removesuffix(FULL_FRAME)
-                if base == kind:
-                    continue
-                crop, full = res.eval(s, flow, base), res.eval(s, flow, kind)
-                if crop and full:
-                    for what, key in (("CNN alone", "label_accuracy_cnn"), ("our estimator", "label_accuracy")):
-                        rows.append([s, flow, base, what, fmt(crop[key]), fmt(full[key]), fmt(crop[key] - full[key])])
-    return ["## What cropping costs", "",
-            f"The CPU profile feeds the CNN a {tr['crop']}-pixel crop around the proposal's q centres resized to "
-            f"{tr['size']} px; the thesis fed full frames. Same network, same training budget, the full frame "
-            f"resized to {tr['size']} px instead (label accuracy on our proposals):", "",
-            table(["setting", "flow", "input", "labels", "crop", "full frame", "crop - full"], rows), ""]
-
-
 def flow_table(params: dict, res, published: dict) -> list[str]:
-    rows = per_cell(params, res.flow, lambda s, flow, m: [s, flow, fmt(m["flow_epe"]["mask"], 3),
-                                                           fmt(m["flow_epe"]["frame"], 3), f"{m['ms_per_pair']:.1f}",
-                                                           f"{m['npz_kb_per_sim']:.0f}"])
+    rows = per_cell(params, res.flow, lambda s, flow, m: [s, flow, *(fmt(m["flow_epe"][split][k], 3)
+                                                                     for split in SCORED_SPLITS for k in ("mask", "frame")),
+                                                           f"{m['ms_per_pair']:.1f}", f"{m['npz_kb_per_sim']:.0f}"])
     return ["## Optical flow end-point error", "",
-            "Test split, against ground-truth flow (a sphere's pixels move with its projected centre; background 0), "
-            "forward and backward pairs of the buffer windows. Farnebäck runs on frames resized by "
+            "Val and test splits, against ground-truth flow (a sphere's pixels move with its projected centre; "
+            "background 0), forward and backward pairs of the buffer windows. Farnebäck runs on frames resized by "
             f"{params['flow']['farneback']['scale']}, SpyNet by {params['flow']['spynet']['scale']} (the thesis: full "
             "size).", "",
-            table(["setting", "flow", "EPE in masks (px)", "EPE over frame (px)", "ms per pair", "npz kB per sim"],
+            table(["setting", "flow", *(f"{split} EPE {where} (px)" for split in SCORED_SPLITS
+                                          for where in ("in masks", "over frame")), "ms per pair", "npz kB per sim"],
                   rows), ""]
 
 
-TABLES = (header, detection_table, proposal_table, reconstruction_table, time_label_table, time_breakdown_table,
-          error_table, millimetre_table, reference_table, ablation_table, crop_table, flow_table)
+def choices_section(params: dict, res, published: dict) -> list[str]:
+    """Each tuned constant of the default profile beside the val number that chose it (experiments/choices.json
+    and the pipeline's own val outputs)."""
+    ch, settings, tr = res.choices(), params["grid"]["settings"], params["train"]
+    out = ["## How choices were made", "",
+           "Every constant below was chosen on the val split; the test split was scored once, for these tables. "
+           "`experiments/choices.py` (run after `make run`) measures the alternatives on the val split through the "
+           "pipeline's own functions into `experiments/choices.json`"
+           + (f" (last run at commit {ch['commit']})." if ch else "; it has not been run, so only the pipeline's "
+              "own val numbers are shown."), ""]
+    rows = []
+    flow_val = {s: (res.flow(s, "farneback") or {}).get("flow_epe", {}).get("val") for s in settings}
+    scales = dict((ch or {}).get("farneback_scale", {}))
+    if all(flow_val.values()):  # the configured scale: the flow stage's own val EPE
+        scales[str(params["flow"]["farneback"]["scale"])] = flow_val
+    for scale in sorted(scales, key=float):
+        rows.append([f"`flow.farneback.scale` {scale}", "Farnebäck EPE in the sphere masks, val (px)",
+                     " / ".join(fmt(scales[scale][s]["mask"], 3) for s in settings)])
+    for name, r in (ch or {}).get("spynet", {}).items():
+        rows.append([f"SpyNet {name} (`flow.spynet`; {fmt(r['ms_per_pair'], 1)} ms a pair)",
+                     "SpyNet EPE in the sphere masks, val (px)",
+                     " / ".join(fmt(r["epe"][s]["mask"], 3) for s in settings if s in r["epe"])])
+    default = {s: res.training(s, "farneback") for s in settings}
+    if all(default.values()):
+        rows.append(["the default regime (README)", "CNN alone, val accuracy (farneback, buffer_flow)",
+                     " / ".join(fmt(default[s]["val_accuracy"], 3) for s in settings)])
+    runs = (ch or {}).get("cnn", {})
+    for name in next(iter(runs.values()), {}):
+        change = ", ".join(f"`train.{k}` {v}" for k, v in runs[settings[0]][name].items()
+                           if k not in ("val_accuracy", "train_samples"))
+        rows.append([change, "CNN alone, val accuracy (farneback, buffer_flow)",
+                     " / ".join(fmt(runs[s][name]["val_accuracy"], 3) for s in settings if s in runs)])
+    for setting, curve in (ch or {}).get("learning_curve", {}).items():
+        by_its = {int(r["iterations"]): r["val_accuracy"] for r in curve.values() if "iterations" in r}
+        by_its[int(tr["iterations"])] = (default.get(setting) or {}).get("val_accuracy")
+        rows.append([f"`train.iterations` ({setting}): " + ", ".join(map(str, sorted(by_its))),
+                     "CNN alone, val accuracy (farneback)", " / ".join(fmt(by_its[n], 3) for n in sorted(by_its))])
+        for r in (r for r in curve.values() if "train_sims" in r):
+            rows.append([f"the first {r['train_sims']} of {params['generate']['sims']['train']} train simulations "
+                         f"({setting})", "CNN alone, val accuracy (farneback): those / all",
+                         f"{fmt(r['val_accuracy'], 3)} / {fmt(by_its[int(tr['iterations'])], 3)}"])
+        for r in (r for r in curve.values() if r.get("crop") == 0):
+            rows.append([f"`train.crop` {tr['crop']} against the full frame ({setting})",
+                         "CNN alone, val accuracy (farneback): full frame / crop",
+                         f"{fmt(r['val_accuracy'], 3)} / {fmt(by_its[int(tr['iterations'])], 3)}"])
+        for r in (r for r in curve.values() if "size" in r):
+            rows.append([f"`train.size` {r['size']} against {tr['size']} ({setting})",
+                         "CNN alone, val accuracy (farneback)",
+                         f"{fmt(r['val_accuracy'], 3)} / {fmt(by_its[int(tr['iterations'])], 3)}"])
+    for setting, flows in (ch or {}).get("detector_inputs", {}).items():
+        for flow, r in flows.items():
+            rows.append([f"training the CNN on our proposals only ({setting}, {flow})",
+                         f"the same CNN on the {r['spheres']} val spheres both detectors found, fed our / the thesis "
+                         "detector's circles: accuracy", f"{fmt(r['ours'], 3)} / {fmt(r['thesis'], 3)}"])
+    pm = {s: (res.proposals(s, "farneback") or {}).get("val", {}).get("ours") for s in settings}
+    if all(pm.values()):
+        rows.append(["`RADIUS_SD` 0.5 px (pipeline/evidence.py)", "our circles' radius error, val (px)",
+                     " / ".join(fmt(pm[s]["radius_error_px"]["mean"], 3) for s in settings)])
+        rows.append(["`ACCEL_SD` 0.1 px/frame² (pipeline/evidence.py)",
+                     "√6 x our centres' error, val: a second difference's noise (px/frame²)",
+                     " / ".join(fmt(6 ** 0.5 * pm[s]["centre_error_px"]["mean"], 3) for s in settings)])
+    ev = (ch or {}).get("evidence", {})
+    if ev:
+        rows.append(["`CHROMA_SD` 0.02 (pipeline/evidence.py)", "our colours' chromaticity error, val: mean, 95th pct",
+                     " / ".join(f"{fmt(ev[s]['chroma_error']['mean'], 3)}, {fmt(ev[s]['chroma_error']['p95'], 3)}"
+                                for s in settings if s in ev)])
+        rows.append(["`SLIPPING` 0.1 (pipeline/evidence.py)", "share of spheres slipping at t+q, val",
+                     " / ".join(fmt(ev[s]["slipping_share"], 3) for s in settings if s in ev)])
+        rows.append(["`OTHER` 0.05 (pipeline/evidence.py)", "share of windows with a collision in the buffer, val",
+                     " / ".join(fmt(ev[s]["collision_windows_share"], 3) for s in settings if s in ev)])
+    out += [f"Values per setting ({' / '.join(settings)}):", "", table(["constant", "val number", "value"], rows), "",
+            "Not tuned on any split: the detectors' thresholds (set from the geometry: a circle's fit residual, the "
+            "sizes a set can hold), the evidence's floors (how far one measurement may outweigh the CNN), SpyNet's "
+            "scale and training budget (chosen for cost; the SpyNet rows above say what more would buy), and the "
+            "profile's sizes (the time budget).", ""]
+    return out
+
+
+COMPARED = (("label accuracy", "label_accuracy", 3), ("detection F1", "detection.f1", 3),
+            ("mIoU", "detection.miou", 4), ("recon MSE", "recon_mse", 4), *((f"pos {k}", f"position.{k}", 2)
+                                                                             for k in STEPS),
+            *((f"vel {k}", f"velocity.{k}", 2) for k in ("1", "20")), ("time (s)", "inference_s", 4))
+
+
+def difference_table(params: dict, res, published: dict) -> list[str]:
+    """Ours minus the thesis's estimator in every evaluated cell, with the paired interval."""
+    rows = []
+    for s, flow, kind in evaluated(params):
+        if res.compare(s, flow, kind):
+            diffs = [(stat(res, s, flow, kind, name=key, estimator="ours_minus_thesis"), digits)
+                     for _, key, digits in COMPARED]
+            rows.append([s, flow, kind, *(f"{with_ci(d, digits)} {MARK[d['verdict']]}" if d else "—"
+                                          for d, digits in diffs)])
+    return ["## Ours against the thesis's estimator", "",
+            "Ours minus the thesis's estimator on the same test windows with the same CNN, with the 95% interval of "
+            "the paired bootstrap over simulations (time: over the timed windows); **better** or **worse** where the "
+            "interval excludes zero, ≈ where no difference was measured. Higher is better for label accuracy, F1 and "
+            "mIoU; lower for the rest.", "",
+            table(["setting", "flow", "input", *(name for name, _, _ in COMPARED)], rows), ""]
+
+
+def validation_table(params: dict, res, published: dict) -> list[str]:
+    """The headline numbers of every main cell on val beside test."""
+    keys = (("label acc", "label_accuracy", 3), ("CNN alone", "label_accuracy_cnn", 3), ("F1", "detection.f1", 3),
+            ("pos 1", "position.1", 2), ("pos 20", "position.20", 2))
+    rows = []
+    for s in params["grid"]["settings"]:
+        for flow in params["grid"]["flows"]:
+            for e in ESTIMATORS:
+                cells = [fmt((stat(res, s, flow, split=split, name=key, estimator=e) or {}).get("value"), d)
+                         for _, key, d in keys for split in SCORED_SPLITS]
+                if any(c != "—" for c in cells):
+                    rows.append([s, flow, e, *cells])
+    return ["## Validation beside test", "",
+            f"The same numbers on the val split ({params['generate']['sims']['val']} simulations x "
+            f"{params['flow']['windows']['val']} windows; what chose the constants) and on the test split.", "",
+            table(["setting", "flow", "estimator", *(f"{name} {split}" for name, _, _ in keys for split in SCORED_SPLITS)],
+                  rows), ""]
+
+
+TABLES = (header, choices_section, detection_table, proposal_table, reconstruction_table, time_label_table, time_breakdown_table,
+          error_table, millimetre_table, reference_table, difference_table, validation_table, ablation_table,
+          flow_table)
 
 
 def markdown(params: dict, res, published: dict) -> str:
@@ -257,12 +386,19 @@ def figures_section(params: dict, flow: str) -> list[str]:
 
 
 def notes_section(params: dict, res, published: dict) -> list[str]:
-    worse, behind = worse_than_thesis(params, res, published), worse_than_baseline(params, res)
-    return (["## Still worse than the thesis", ""] + ([f"- {w}" for w in worse] or ["- nothing in these tables."])
+    worse = worse_than_thesis(params, res, published)
+    behind, even = worse_than_baseline(params, res), undecided(params, res)
+    return (["## Still worse than the thesis", "",
+             "Every published number (Tables 5.1-5.6) where ours (our estimator, the test split) is worse; "
+             "`outside` where our 95% interval excludes the published value, `inside` where it does not (the "
+             "published numbers carry their own sampling error, not given).", ""]
+            + ([f"- {w}" for w in worse] or ["- nothing in these tables."])
             + ["", "## Where our estimator trails the thesis's estimator in this run", "",
-               "Same windows, same CNN, every evaluated row of the grid.", ""]
-            + ([f"- {w}" for w in behind] or ["- nowhere: ours is at least as good in every row and every column."])
-            + [""])
+               "Same windows, same CNN, every evaluated cell; only differences whose paired 95% interval excludes "
+               "zero.", ""]
+            + ([f"- {w}" for w in behind] or ["- nowhere: in no cell and no column is ours measurably worse."])
+            + ["", "Where no difference was measured (the interval includes zero):", ""]
+            + ([f"- {w}" for w in even] or ["- nowhere."]) + [""])
 
 
 def document(params: dict, res, published: dict, flow: str) -> str:
@@ -280,48 +416,63 @@ def evaluated(params: dict) -> list[tuple[str, str, str]]:
     return cells
 
 
-def worse_than_baseline(params: dict, res) -> list[str]:
-    """Where our estimator does worse than the thesis's, run side by side on the same windows."""
+def verdicts(params: dict, res, verdict: str) -> list[str]:
+    """Every (cell, column) of the difference table whose verdict is `verdict`."""
     notes = []
     for s, flow, kind in evaluated(params):
-        ours, base = res.eval(s, flow, kind, "ours"), res.eval(s, flow, kind, "thesis")
-        if not ours or not base:
-            continue
-        name = f"{s}/{flow}/{kind}"
-        higher_better = [("detection F1", ours["detection"]["f1"], base["detection"]["f1"]),
-                         ("label accuracy", ours["label_accuracy"], base["label_accuracy"])]
-        lower_better = [("reconstruction MSE", ours["recon_mse"], base["recon_mse"]),
-                        ("time per prediction (s)", ours["inference_s"]["mean"], base["inference_s"]["mean"])]
-        for k in STEPS:
-            for what, key in (("position", "position_error"), ("velocity", "velocity_error")):
-                if ours[key][k] and base[key][k]:  # None: no matched sphere reached that step
-                    lower_better.append((f"{what} error at step {k}", ours[key][k]["mean"], base[key][k]["mean"]))
-        notes += [f"{name}: {what} {a:.4f} against {b:.4f}" for what, a, b in higher_better if a < b]
-        notes += [f"{name}: {what} {a:.4f} against {b:.4f}" for what, a, b in lower_better if a > b]
+        for name, key, digits in COMPARED:
+            d = stat(res, s, flow, kind, name=key, estimator="ours_minus_thesis")
+            if d and d["verdict"] == verdict:
+                notes.append(f"{s}/{flow}/{kind}: {name} {with_ci(d, digits)}")
     return notes
 
 
+def worse_than_baseline(params: dict, res) -> list[str]:
+    """Where our estimator is measurably worse than the thesis's, run side by side on the same windows."""
+    return verdicts(params, res, "worse")
+
+
+def undecided(params: dict, res) -> list[str]:
+    return verdicts(params, res, "no difference measured")
+
+
+def against_published(row: dict | None, published: float, higher_better: bool, what: str, digits: int) -> list[str]:
+    """`what` if ours (a compare.json row) is worse than the published value, with where that value lies."""
+    if not row or published is None:
+        return []
+    worse = row["value"] < published if higher_better else row["value"] > published
+    if not worse:
+        return []
+    lo, hi = row["ci"]
+    where = "outside" if (hi < published if higher_better else lo > published) else "inside"
+    return [f"{what}: {with_ci(row, digits)} against {fmt(published, digits)} published ({where})"]
+
+
 def worse_than_thesis(params: dict, res, thesis: dict) -> list[str]:
-    """Rows where our estimator is worse than the published number."""
-    notes = []
+    """Every published number that ours does worse than: detection (5.1), reconstruction (5.2), label accuracy
+    (5.3, 5.6), position and velocity errors (5.4) and their SDs (5.5)."""
+    notes, f0 = [], params["grid"]["flows"][0]
     for s in params["grid"]["settings"]:
+        for k, pub in thesis["detection"].get(s, {}).items():
+            notes += against_published(stat(res, s, f0, name=f"detection.{k}"), pub, True, f"{s}: detection {k}", 4)
+        notes += against_published(stat(res, s, f0, name="recon_mse"), thesis["recon_mse"].get(s), False,
+                                   f"{s}: reconstruction MSE", 4)
         for flow in params["grid"]["flows"]:
-            m = res.eval(s, flow)
+            lab = thesis["time_label"].get(s, {}).get(flow, {}).get("label_accuracy")
+            notes += against_published(stat(res, s, flow, name="label_accuracy"), lab, True,
+                                       f"{s}/{flow}: label accuracy", 4)
             pub = thesis["errors"].get(s, {}).get(flow)
-            if not m or not pub:
-                continue
-            for i, k in enumerate(STEPS):
-                for what, key in (("position", "position_error"), ("velocity", "velocity_error")):
-                    ours = m[key][k]["mean"]
-                    if ours > pub[what][i]:
-                        notes.append(f"{s}/{flow}: {what} error at step {k} is {ours:.2f} against {pub[what][i]:.2f} published")
-            lab = thesis["time_label"][s][flow]["label_accuracy"]
-            if m["label_accuracy"] < lab:
-                notes.append(f"{s}/{flow}: label accuracy {m['label_accuracy']:.4f} against {lab:.4f} published")
-        pub_d = thesis["detection"].get(s)
-        m = res.eval(s, params["grid"]["flows"][0])
-        if m and pub_d and m["detection"]["f1"] < pub_d["f1"]:
-            notes.append(f"{s}: detection F1 {m['detection']['f1']:.4f} against {pub_d['f1']:.4f} published")
+            for i, k in enumerate(STEPS if pub else ()):
+                for what in ("position", "velocity"):
+                    notes += against_published(stat(res, s, flow, name=f"{what}.{k}"), pub[what][i], False,
+                                               f"{s}/{flow}: {what} error at step {k}", 2)
+                    notes += against_published(stat(res, s, flow, name=f"{what}_sd.{k}"), pub[f"{what}_sd"][i], False,
+                                               f"{s}/{flow}: {what} SD at step {k}", 2)
+    for key, pub in thesis["input_ablation_friction"].items():  # Table 5.6; its buffer_flow rows are 5.3's
+        flow, kind = key.split("/") if "/" in key else (f0, key)
+        if kind != MAIN_INPUT:
+            notes += against_published(stat(res, "friction", flow, kind, name="label_accuracy"),
+                                       pub["label_accuracy"], True, f"friction/{flow}/{kind}: label accuracy", 4)
     return notes
 
 

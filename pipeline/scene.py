@@ -17,6 +17,7 @@ from pipeline.physics import Ball
 
 SETTINGS = ("mass", "friction", "material", "mass_friction")
 SPLITS = ("train", "val", "test")
+SCORED_SPLITS = ("val", "test")  # val chooses every tuned constant, test reports
 
 # Random sequential placement jams at ~0.547 of the area; stay well below it.
 MAX_COVERAGE = 0.45

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Iterator
 
 from pipeline.config import Params, load_params
+from pipeline.cpu import WORKERS
 from pipeline.errors import PipelineError
 
 
@@ -29,6 +31,7 @@ def parallel_map(fn: Callable, jobs: list[tuple], parallel: dict, desc: str, pro
     from joblib import Parallel, delayed
     from tqdm import tqdm
 
+    os.environ.update(WORKERS)  # read by the workers' OpenMP as they start; this process's has already loaded
     runner = Parallel(n_jobs=int(parallel["n_jobs"]), backend=parallel["backend"], return_as="generator")
     yield from tqdm(runner(delayed(fn)(*job) for job in jobs), total=len(jobs), desc=desc, unit="sim",
                     disable=not progress)

@@ -1,6 +1,10 @@
-"""DVC stage `evaluate@<setting>-<flow>-<input>`: metrics/<setting>/<flow>/<input>/{ours,thesis}.json and step curves.
+"""DVC stage `evaluate@<setting>-<flow>-<input>`: metrics/<setting>/<flow>/<input>/: per split (val in val/)
+{ours,thesis}.json and compare.json (ours against the thesis's estimator, paired bootstrap over simulations);
+the test split's step curves and headline.json (what `dvc metrics diff` shows).
 
-One stage scores both estimators (ours, the thesis's) on the same test windows with the same CNN.
+One stage scores both estimators on the same windows with the same CNN: the simulations on joblib's
+workers, then the time per prediction apart, on `evaluate.timed_windows` test windows in this process
+alone (scored in parallel, predictions would be timed against each other).
 """
 
 from __future__ import annotations
@@ -8,45 +12,100 @@ from __future__ import annotations
 import csv
 import io
 import json
+import zlib
 from pathlib import Path
-
-from tqdm import tqdm
 
 from pipeline.atomic import write_text
 from pipeline.camera import Camera
 from pipeline.cnn import load_checkpoint
+from pipeline.config import positive
 from pipeline.dataset import load_info, load_simulation, sim_dirs
 from pipeline.deanimate import ESTIMATORS, Deanimator, inference_threads
 from pipeline.errors import DataError
-from pipeline.evaluation import Score, score_window
+from pipeline.evaluation import Score, bootstrap, score_window, timed_predictions, timing
 from pipeline.precision import inference_dtype
-from pipeline.scene import check_setting
+from pipeline.scene import SCORED_SPLITS, check_setting
 from pipeline.spynet import load_checkpoint as load_spynet
 from pipeline.windows import window_starts
 from stages import paths
-from stages.common import stage_args
+from stages.common import parallel_map, stage_args
+
+_DEANIMATORS: dict = {}  # per process: a worker scores many simulations with the same networks
 
 
-def evaluate_split(params: dict, setting: str, deanimators: dict[str, Deanimator], sims_root: Path,
-                   progress: bool = True) -> dict[str, tuple[dict, list]]:
-    """{estimator: (metrics, per-step rows for the plots)} over the windows of one split's simulations."""
+def deanimators(params: dict, setting: str, flow: str, input_name: str, info: dict) -> dict[str, Deanimator]:
+    """Both estimators' de-animators for a simulation's camera, built once per process."""
+    key = (setting, flow, input_name, json.dumps(info["camera"], sort_keys=True), int(info["fps"]))
+    if key not in _DEANIMATORS:
+        inference_threads(int(params["cpu"]["threads"]))
+        cnn, meta = load_checkpoint(paths.model(setting, flow, input_name), setting, input_name)
+        spynet = load_spynet(paths.SPYNET) if flow == "spynet" else None
+        camera = Camera.from_json(info["camera"])
+        _DEANIMATORS[key] = {est: Deanimator(cnn, meta, params, camera, int(info["fps"]), flow, est, spynet)
+                             for est in ESTIMATORS}
+    return _DEANIMATORS[key]
+
+
+def sim_windows(params: dict, setting: str, split: str, sim_dir: Path):
+    """(the simulation with its buffer frames loaded, {frame index: RGB}, its window starts)."""
     q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
-    scores = {name: Score(future) for name in deanimators}
-    split = Path(sims_root).name
-    camera = None
-    for sim_dir in tqdm(sim_dirs(sims_root), desc=f"evaluate {setting}", unit="sim", disable=not progress):
-        info = load_info(sim_dir)
-        starts = window_starts(params["seed"], setting, split, int(info["index"]),
-                               int(params["flow"]["windows"][split]), int(info["num_frames"]), q, future)
-        ids = sorted({int(t) + 1 + i for t in starts for i in range(q)})  # the buffers (t+q: the reconstruction)
-        sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
-        camera, frames = sim.camera, dict(zip(ids, sim.frames))
-        for t in map(int, starts):
-            score_window(scores, deanimators, sim, frames, t, q, future)
-    if camera is None or not scores[next(iter(scores))].timings:
-        raise DataError(f"{sims_root}: no windows to evaluate")
-    mm_per_px = 1000.0 / camera.pixels_per_metre
-    return {name: (score.metrics(mm_per_px), score.errors.rows()) for name, score in scores.items()}
+    info = load_info(sim_dir)
+    starts = window_starts(params["seed"], setting, split, int(info["index"]), int(params["flow"]["windows"][split]),
+                           int(info["num_frames"]), q, future)
+    ids = sorted({int(t) + 1 + i for t in starts for i in range(q)})  # the buffers (t+q: the reconstruction)
+    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=False)
+    return sim, dict(zip(ids, sim.frames)), [int(t) for t in starts]
+
+
+def sim_scores(sim_dir: Path, params: dict, setting: str, flow: str, input_name: str, split: str) -> dict[str, Score]:
+    """{estimator: Score} over one simulation's windows (a worker's job)."""
+    q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
+    sim, frames, starts = sim_windows(params, setting, split, sim_dir)
+    dean = deanimators(params, setting, flow, input_name, load_info(sim_dir))
+    scores = {est: Score(future) for est in dean}
+    for t in starts:
+        score_window(scores, dean, sim, frames, t, q, future)
+    return scores
+
+
+def seed_for(params: dict, *names: str) -> int:
+    return zlib.crc32("/".join([str(params["seed"]), *names]).encode())
+
+
+def evaluate_split(params: dict, setting: str, flow: str, input_name: str, split: str, progress: bool = True):
+    """One split: ({estimator: merged Score}, the paired bootstrap over its simulations, mm per pixel)."""
+    root = paths.sims(setting, split)
+    dirs = sim_dirs(root)
+    if not dirs:
+        raise DataError(f"{root}: no {split} simulations")
+    jobs = [(d, params, setting, flow, input_name, split) for d in dirs]
+    future = int(params["buffer"]["future"])
+    merged = {est: Score(future) for est in ESTIMATORS}
+    terms = {est: [] for est in ESTIMATORS}
+    for scores in parallel_map(sim_scores, jobs, params["parallel"], f"evaluate {setting}/{flow}/{split}", progress):
+        for est, score in scores.items():
+            terms[est].append(score.terms())
+            merged[est].merge(score)
+    if not merged[ESTIMATORS[0]].recon:
+        raise DataError(f"{root}: no windows to evaluate")
+    draws = int(params["evaluate"]["bootstrap"])
+    compare = bootstrap(terms, draws, seed_for(params, setting, flow, input_name, split))
+    camera = Camera.from_json(load_info(dirs[0])["camera"])
+    return merged, compare, 1000.0 / camera.pixels_per_metre
+
+
+def time_split(params: dict, setting: str, flow: str, input_name: str, split: str) -> dict:
+    """The timed pass: the first `evaluate.timed_windows` windows of the split, in simulation order."""
+    count, q, future = int(params["evaluate"]["timed_windows"]), int(params["buffer"]["q"]), int(params["buffer"]["future"])
+    buffers, dean = [], None
+    for sim_dir in sim_dirs(paths.sims(setting, split)):
+        _, frames, starts = sim_windows(params, setting, split, sim_dir)
+        dean = dean or deanimators(params, setting, flow, input_name, load_info(sim_dir))
+        buffers += [[frames[t + 1 + i] for i in range(q)] for t in starts]
+        if len(buffers) >= count:
+            break
+    timed = timed_predictions(dean, buffers[:count], future)
+    return timing(timed, int(params["evaluate"]["bootstrap"]), seed_for(params, setting, flow, input_name, "time"))
 
 
 def steps_csv(rows: list[dict]) -> str:
@@ -57,30 +116,58 @@ def steps_csv(rows: list[dict]) -> str:
     return text.getvalue()
 
 
+HEADLINE = {"label_accuracy": ("label_accuracy",), "detection_f1": ("detection", "f1"),
+            "detection_miou": ("detection", "miou"), "position_1": ("position_error", "1", "mean"),
+            "position_20": ("position_error", "20", "mean"), "velocity_1": ("velocity_error", "1", "mean"),
+            "recon_mse": ("recon_mse",)}
+
+
+def headline(metrics: dict[str, dict]) -> dict:
+    """The few numbers per estimator that `dvc metrics diff` and `dvc exp show` show by default."""
+    def pick(m, keys):
+        for k in keys:
+            m = m[k] if m is not None else None
+        return m
+    return {est: {**{name: pick(m, keys) for name, keys in HEADLINE.items()},
+                  **({"time_ms": 1e3 * m["inference_s"]["mean"]} if "inference_s" in m else {})}
+            for est, m in metrics.items()}
+
+
+def check(params: dict) -> None:
+    for key in ("evaluate.timed_windows", "evaluate.bootstrap"):
+        positive(params, key, int)
+
+
 def main(argv: list[str]) -> None:
     args, params = stage_args(__doc__, argv, "setting", "flow", "input")
     inference_dtype(params["evaluate"]["precision"])  # before any work: bfloat16 where it cannot run
     check_setting(args.setting)
+    check(params)
     inference_threads(int(params["cpu"]["threads"]))
-    cnn, meta = load_checkpoint(paths.model(args.setting, args.flow, args.input), args.setting, args.input)
+    _, meta = load_checkpoint(paths.model(args.setting, args.flow, args.input), args.setting, args.input)
     if meta["flow"] != args.flow:
         raise DataError(f"{paths.model(args.setting, args.flow, args.input)}: checkpoint is for flow "
                         f"{meta['flow']!r}, not {args.flow!r}")
-    sims = paths.sims(args.setting, "test")
-    first = sim_dirs(sims)
-    if not first:
-        raise DataError(f"{sims}: no test simulations")
-    info = load_info(first[0])
     flow_metrics = paths.flow_metrics(args.setting, args.flow)
     if not flow_metrics.is_file():
         raise DataError(f"{flow_metrics}: missing (run the flow stage)")
     flow_epe = json.loads(flow_metrics.read_text())["flow_epe"]
-    spynet = load_spynet(paths.SPYNET) if args.flow == "spynet" else None
-    camera = Camera.from_json(info["camera"])
-    deanimators = {est: Deanimator(cnn, meta, params, camera, int(info["fps"]), args.flow, est, spynet)
-                   for est in ESTIMATORS}
-    for est, (metrics, rows) in evaluate_split(params, args.setting, deanimators, sims).items():
-        metrics["flow_epe"] = flow_epe
-        write_text(paths.evaluation(args.setting, args.flow, args.input, est), json.dumps(metrics, indent=2) + "\n")
-        write_text(paths.evaluation(args.setting, args.flow, args.input, est, "_steps.csv"), steps_csv(rows))
-        print(est, json.dumps({k: metrics[k] for k in ("detection", "label_accuracy", "recon_mse", "inference_s")}))
+    cell = (args.setting, args.flow, args.input)
+    heads = {}
+    for split in SCORED_SPLITS:
+        scores, compare, mm_per_px = evaluate_split(params, *cell, split)
+        metrics = {est: {**score.metrics(mm_per_px), "flow_epe": flow_epe[split]} for est, score in scores.items()}
+        if split == "test":
+            times = time_split(params, *cell, split)
+            compare["inference_s"] = {**{est: {"value": times[est]["mean"], "ci": times[est]["ci"]}
+                                         for est in ESTIMATORS},
+                                      **{k: v for k, v in times.items() if k not in ESTIMATORS}}
+            for est, score in scores.items():
+                metrics[est]["inference_s"] = {k: times[est][k] for k in ("mean", "sd", "windows", "breakdown")}
+                write_text(paths.evaluation(*cell, est, "_steps.csv"), steps_csv(score.errors.rows()))
+        for est in ESTIMATORS:
+            write_text(paths.evaluation(*cell, est, split=split), json.dumps(metrics[est], indent=2) + "\n")
+        write_text(paths.evaluation(*cell, "compare", split=split), json.dumps(compare, indent=2) + "\n")
+        heads[split] = headline(metrics)
+        print(split, json.dumps(heads[split]))
+    write_text(paths.evaluation(*cell, "headline"), json.dumps(heads, indent=2) + "\n")

@@ -19,7 +19,7 @@ from pipeline.config import positive
 from pipeline.dataset import load_info, load_simulation, sim_dirs
 from pipeline.errors import ConfigError, DataError
 from pipeline.flow import FLOW_METHODS, endpoint_errors, farneback, gray, ground_truth_flow, save_flow, spynet_flows
-from pipeline.scene import SPLITS, check_setting
+from pipeline.scene import SCORED_SPLITS, SPLITS, check_setting
 from pipeline.spynet import load_checkpoint
 from pipeline.windows import buffer_pairs, window_starts
 from stages import paths
@@ -47,15 +47,15 @@ def epe_sums(sim, at: dict, pairs: np.ndarray, forward: np.ndarray, backward: np
 
 
 def sim_flows(sim_dir: Path, setting: str, split: str, params: dict, method: str, model=None):
-    """The flows one simulation's windows need: (starts, pairs, forward, backward, EPE sums; zeros outside the
-    test split, where no masks are read). backward is empty in a split outside flow.backward_splits."""
+    """The flows one simulation's windows need: (starts, pairs, forward, backward, EPE sums; zeros in the train
+    split, where no masks are read). backward is empty in a split outside flow.backward_splits."""
     buf, fp = params["buffer"], params["flow"]
     info = load_info(sim_dir)
     starts = window_starts(params["seed"], setting, split, int(info["index"]), int(fp["windows"][split]),
                            int(info["num_frames"]), int(buf["q"]), int(buf["future"]))
     pairs = buffer_pairs(starts, int(buf["q"]))
     ids = sorted(set(pairs.tolist()) | set((pairs + 1).tolist()))
-    scored = split == "test"
+    scored = split in SCORED_SPLITS
     sim = load_simulation(sim_dir, frame_ids=ids, with_masks=scored)
     at = {j: k for k, j in enumerate(ids)}
     g = gray(sim.frames)
@@ -84,8 +84,9 @@ def sim_flow_file(sim_dir: Path, path: Path, setting: str, split: str, params: d
 
 def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: Path, model=None,
                  progress: bool = True) -> dict:
-    """All splits of one setting with one method into `out`, published whole; returns the test metrics."""
-    totals, sizes, pairs_done, seconds = np.zeros(4), [], 0, 0.0
+    """All splits of one setting with one method into `out`, published whole; returns the metrics: the EPE of
+    each scored split, the cost over all."""
+    totals, sizes, pairs_done, seconds = {split: np.zeros(4) for split in SPLITS}, [], 0, 0.0
     with atomic_dir(out) as tmp:
         for split in SPLITS:
             dirs = sim_dirs(Path(sims_root) / split)
@@ -97,9 +98,10 @@ def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: 
                 sizes.append(size)
                 pairs_done += pairs
                 seconds += dt
-                totals += epe
+                totals[split] += epe
     return {
-        "flow_epe": {"mask": float(totals[0] / max(totals[1], 1)), "frame": float(totals[2] / max(totals[3], 1))},
+        "flow_epe": {split: {"mask": float(t[0] / max(t[1], 1)), "frame": float(t[2] / max(t[3], 1))}
+                     for split, t in totals.items() if split in SCORED_SPLITS},
         "npz_kb_per_sim": float(np.mean(sizes) / 1e3),
         "ms_per_pair": float(1e3 * seconds / max(pairs_done, 1)),
     }
@@ -109,8 +111,8 @@ def check(params: dict, method: str) -> None:
     if method not in FLOW_METHODS:
         raise ConfigError(f"grid.flows: unknown flow method {method!r}; expected one of {', '.join(FLOW_METHODS)}")
     splits = params["flow"]["backward_splits"]
-    if not isinstance(splits, list) or "test" not in splits or not set(splits) <= set(SPLITS):
-        raise ConfigError(f"flow.backward_splits: a list of splits that includes test (the thesis's estimator is "
+    if not isinstance(splits, list) or "val" not in splits or not set(splits) <= set(SPLITS):
+        raise ConfigError(f"flow.backward_splits: a list of splits that includes val (the thesis's proposals are "
                           f"scored there), got {splits!r}")
     scale = positive(params, f"flow.{method}.scale")
     if scale > 1:

@@ -13,6 +13,7 @@ SPYNET = Path("models/spynet/model.pt")
 METRICS = Path("metrics")
 REPORTS = Path("reports")
 PUBLISHED = Path("reference/thesis_results.json")  # the thesis's own numbers, copied as data
+CHOICES = Path("experiments/choices.json")  # the val numbers behind the tuned constants (experiments/choices.py)
 
 
 def sims(setting: str, split: str | None = None) -> Path:
@@ -49,7 +50,9 @@ def proposal_metrics(setting: str, flow: str, root: Path = METRICS) -> Path:
     return root / "proposals" / setting / f"{flow}.json"
 
 
-def evaluation(setting: str, flow: str, input_name: str, estimator: str, suffix: str = ".json",
-               root: Path = METRICS) -> Path:
-    """metrics/<setting>/<flow>/<input>/<estimator>.json, and <estimator>_steps.csv (suffix `_steps.csv`)."""
-    return root / setting / flow / input_name / f"{estimator}{suffix}"
+def evaluation(setting: str, flow: str, input_name: str, name: str, suffix: str = ".json", root: Path = METRICS,
+               split: str = "test") -> Path:
+    """metrics/<setting>/<flow>/<input>/<name>.json (name: an estimator, compare or headline), <estimator>_steps.csv
+    (suffix `_steps.csv`): the test split's; the val split's in the folder's val/."""
+    cell = root / setting / flow / input_name
+    return (cell if split == "test" else cell / split) / f"{name}{suffix}"

@@ -19,7 +19,7 @@ from pipeline.flow import FlowFile
 from pipeline.metrics import DetectionTally, circle_iou, match, mean_l1
 from pipeline.motion import Replay
 from pipeline.proposals import DETECTORS, window_proposals
-from pipeline.scene import SPLITS, check_setting, label_table
+from pipeline.scene import SCORED_SPLITS, SPLITS, check_setting, label_table
 from stages import paths
 from stages.common import parallel_map, stage_args
 
@@ -88,9 +88,9 @@ def sim_proposals(sim_dir: Path, flow_path: Path, q: int, world: dict):
 
 
 def score(records: list[dict]) -> dict:
-    """Detection, centre and velocity errors at t+q for each detector (the stage's metrics)."""
+    """Detection, centre and velocity errors at t+q for each detector the records hold (the stage's metrics)."""
     out = {}
-    for detector in DETECTORS:
+    for detector in (d for d in DETECTORS if any(r["detector"] == d for r in records)):
         tally = DetectionTally()
         centre, radius, v_ours, v_flow = [], [], [], []
         for rec in (r for r in records if r["detector"] == detector):
@@ -103,6 +103,7 @@ def score(records: list[dict]) -> dict:
             v_flow += mean_l1(rec["v_flow"][ok], rec["v_true"][g]).tolist()
         stat = lambda xs: {"mean": float(np.mean(xs)) if xs else None,  # noqa: E731
                            "median": float(np.median(xs)) if xs else None}
+        v_flow = [v for v in v_flow if np.isfinite(v)]  # NaN without backward flows: no flow velocity to score
         out[detector] = {"detection": tally.scores(), "centre_error_px": stat(centre),
                          "radius_error_px": stat(radius),
                          "velocity_l1": {"ours": stat(v_ours), "flow": stat(v_flow)}}
@@ -133,7 +134,7 @@ def main(argv: list[str]) -> None:
             table, records = proposals_split(paths.sims(args.setting, split), paths.flows(args.setting, args.flow, split),
                                              q, params)
             table.to_parquet(tmp / f"{split}.parquet", index=False)
-            if split == "test":
-                metrics = score(records)
+            if split in SCORED_SPLITS:
+                metrics[split] = score(records)
     write_text(paths.proposal_metrics(args.setting, args.flow), json.dumps(metrics, indent=2) + "\n")
     print(json.dumps(metrics))

@@ -32,8 +32,20 @@ class Results:
     def __init__(self, root: Path = paths.METRICS):
         self.root = Path(root)
 
-    def eval(self, setting, flow, kind=MAIN_INPUT, estimator="ours") -> dict | None:
-        return load_json(paths.evaluation(setting, flow, kind, estimator, root=self.root))
+    def eval(self, setting, flow, kind=MAIN_INPUT, estimator="ours", split="test") -> dict | None:
+        return load_json(paths.evaluation(setting, flow, kind, estimator, root=self.root, split=split))
+
+    def compare(self, setting, flow, kind=MAIN_INPUT, split="test") -> dict | None:
+        """The paired bootstrap of ours against the thesis's estimator (pipeline.evaluation.bootstrap)."""
+        return load_json(paths.evaluation(setting, flow, kind, "compare", root=self.root, split=split))
+
+    def choices(self) -> dict | None:
+        """The val-split measurements behind the tuned constants (experiments/choices.py)."""
+        return load_json(paths.CHOICES)
+
+    def training(self, setting, flow, kind=MAIN_INPUT) -> dict | None:
+        """DVCLive's summary of a train stage (val_accuracy: the CNN alone on the val split)."""
+        return load_json(paths.dvclive(setting, flow, kind) / "metrics.json")
 
     def proposals(self, setting, flow) -> dict | None:
         return load_json(paths.proposal_metrics(setting, flow, root=self.root))

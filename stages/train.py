@@ -48,11 +48,13 @@ def sim_inputs(sim_dir: Path, flow_path: Path, rows: pd.DataFrame, q: int, kind:
     return xs, ys
 
 
-def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, tr: dict, progress: bool = True):
-    """(inputs (N, C, S, S) float32, labels (N,) int64) of the matched `ours` proposals of a split."""
+def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, tr: dict, progress: bool = True,
+                  detector: str = "ours"):
+    """(inputs (N, C, S, S) float32, labels (N,) int64) of the matched proposals of a split (ours: what the CNN
+    trains on; the thesis's detector's exist in flow.backward_splits)."""
     q = int(params["buffer"]["q"])
     source = paths.proposals(setting, flow, split)
-    table = read_proposals(source, "ours")
+    table = read_proposals(source, detector)
     table = table[table["gt_ball"] >= 0]
     if table.empty:
         raise DataError(f"{source}: no matched proposals to train on")

@@ -60,7 +60,7 @@ def rendered(request):
     """Three 256x256 simulations of the mass setting (all radii): masks vs true states."""
     from tests.conftest import composed
     params = composed(["profile=smoke", "camera.width=256", "camera.height=256"])
-    return [simulate(params, "mass", "test", i) for i in range(3)]
+    return [simulate(params, "mass", "val", i) for i in range(3)]
 
 
 def test_renderer_agrees_with_camera_model(rendered):

@@ -15,17 +15,17 @@ from pipeline.metrics import DetectionTally
 from tests.conftest import composed
 
 SETTINGS = ["mass", "friction", "material", "mass_friction"]
-SIMS = 5  # test sims per setting, every frame: 300 frames, 900 spheres (1.5 ms a frame)
+SIMS = 5  # val sims per setting (quality targets are held on val, never test), every frame: 300 frames, 900 spheres (1.5 ms a frame)
 COLOUR = (186, 76, 64)  # palette colour 0 in RGB
 
 
 @functools.lru_cache(maxsize=None)
 def rendered(setting: str, num_balls: int = 3):
-    """[(frame, true circles (n, 3))] for the first SIMS test sims, default params (256x256)."""
+    """[(frame, true circles (n, 3))] for the first SIMS val sims, default params (256x256)."""
     params = composed([f"generate.num_balls={num_balls}"])
     out = []
     for i in range(SIMS):
-        info, states, frames, _ = simulate(params, setting, "test", i)
+        info, states, frames, _ = simulate(params, setting, "val", i)
         cam = Camera.from_json(info["camera"])
         radii = cam.sphere_radius_px(np.array([info[str(k)]["radius"] for k in range(info["num_balls"])]))
         for j, rgb in enumerate(frames):

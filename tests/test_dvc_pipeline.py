@@ -46,20 +46,32 @@ def test_flow_proposals_models_metrics(repo):
             npz = load_flow(repo / "data" / "flow" / setting / flow / "test" / "sim-00000.npz")
             assert npz["forward"].dtype == np.float16 and npz["forward"].shape[1:] == (128, 128, 2)
             epe = json.loads((repo / "metrics" / "flow" / setting / f"{flow}.json").read_text())["flow_epe"]
-            assert set(epe) == {"mask", "frame"}
-            table = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "test.parquet")
+            assert set(epe) == {"val", "test"} and all(set(e) == {"mask", "frame"} for e in epe.values())
+            pm = json.loads((repo / "metrics" / "proposals" / setting / f"{flow}.json").read_text())
+            assert set(pm) == {"val", "test"} and set(pm["val"]) == {"ours", "thesis"} and set(pm["test"]) == {"ours"}
+            table = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "val.parquet")
             assert list(table.columns) == list(PROPOSAL_COLUMNS) and set(table["detector"]) == {"ours", "thesis"}
-            # train holds no backward flows (flow.backward_splits), so only our detector's proposals
-            train = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "train.parquet")
-            assert set(train["detector"]) == {"ours"} and train["vx_flow"].isna().all()
-            assert load_flow(repo / "data" / "flow" / setting / flow / "train" / "sim-00000.npz")["backward"].shape[0] == 0
+            # train and test hold no backward flows (flow.backward_splits), so only our detector's proposals
+            for split in ("train", "test"):
+                other = pd.read_parquet(repo / "data" / "proposals" / setting / flow / f"{split}.parquet")
+                assert set(other["detector"]) == {"ours"} and other["vx_flow"].isna().all()
+                npz = load_flow(repo / "data" / "flow" / setting / flow / split / "sim-00000.npz")
+                assert npz["backward"].shape[0] == 0
             assert (repo / "models" / setting / flow / "buffer_flow" / "model.pt").is_file()
+            cell = repo / "metrics" / setting / flow / "buffer_flow"
             for estimator in ("ours", "thesis"):
-                m = json.loads((repo / "metrics" / setting / flow / "buffer_flow" / f"{estimator}.json").read_text())
+                m = json.loads((cell / f"{estimator}.json").read_text())
                 assert set(m) >= {"detection", "label_accuracy", "label_accuracy_cnn", "recon_mse", "position_error",
                                   "velocity_error", "inference_s", "flow_epe", "reference"}
                 assert set(m["position_error"]) == {"1", "5", "10", "20"}
                 assert set(m["inference_s"]["breakdown"]) == {"flow", "detection", "cnn", "physics"}
+                val = json.loads((cell / "val" / f"{estimator}.json").read_text())
+                assert "inference_s" not in val and val["windows"] == SMOKE["generate"]["sims"]["val"] * SMOKE["flow"]["windows"]["val"]
+            for split_dir in (cell, cell / "val"):  # the paired bootstrap: both estimators, their difference
+                diff = json.loads((split_dir / "compare.json").read_text())["position.20"]["ours_minus_thesis"]
+                assert diff["ci"][0] <= diff["ci"][1] and diff["verdict"] in ("better", "worse", "no difference measured")
+            head = json.loads((cell / "headline.json").read_text())
+            assert set(head) == {"val", "test"} and "time_ms" in head["test"]["ours"]
     for kind in SMOKE["grid"]["ablation"]["inputs"] + SMOKE["grid"]["variants"]["inputs"]:
         assert (repo / "metrics" / "friction" / "farneback" / kind / "ours.json").is_file()
     assert (repo / "dvclive" / "mass" / "farneback" / "buffer_flow" / "plots" / "metrics" / "train" / "loss.tsv").is_file()
@@ -68,7 +80,8 @@ def test_flow_proposals_models_metrics(repo):
 def test_report(repo):
     text = (repo / "reports" / "README.md").read_text()
     for heading in ("Table 5.1", "Table 5.2", "Table 5.3", "Tables 5.4 and 5.5", "Table 5.6", "end-point error",
-                    "Still worse than the thesis", "Where our estimator trails the thesis's estimator"):
+                    "Still worse than the thesis", "Where our estimator trails the thesis's estimator",
+                    "Ours against the thesis's estimator", "Validation beside test", "How choices were made"):
         assert heading in text
     for name in ("position_error.png", "velocity_error.png", "qualitative.png", "rollout_mass.gif"):
         assert (repo / "reports" / "figures" / name).stat().st_size > 1000
@@ -99,5 +112,38 @@ def test_changing_lr_touches_only_train_evaluate_report(repo):
     dvc("repro", "--single-item", "train@mass-farneback-buffer_flow",
         "evaluate@mass-farneback-buffer_flow", cwd=repo)
     diff = json.loads(dvc("metrics", "diff", "--json", cwd=repo))
-    assert any("metrics/mass/farneback/buffer_flow/ours.json" in path or "dvclive/mass/farneback" in path
-               for path in diff), diff
+    # by default the headline files (and DVCLive's summaries), not the full ones ...
+    assert "metrics/mass/farneback/buffer_flow/headline.json" in diff, diff
+    assert not any(path.endswith(("ours.json", "thesis.json", "compare.json")) for path in diff), diff
+    # ... which are one target away
+    full = "metrics/mass/farneback/buffer_flow/ours.json"
+    assert full in json.loads(dvc("metrics", "diff", "--json", "--targets", full, cwd=repo))
+
+
+def without_timing(value):
+    """A metrics file's content less the time per prediction (the one part that differs run to run)."""
+    if isinstance(value, dict):
+        return {k: without_timing(v) for k, v in value.items() if k not in ("inference_s", "time_ms")}
+    return value
+
+
+def test_evaluate_scores_the_same_on_one_worker(repo, tmp_path):
+    """The workers score whole simulations; one process gives every number (and interval) the same, timing aside."""
+    cell = repo / "metrics" / "mass" / "farneback" / "buffer_flow"
+    before = {p: p.read_bytes() for p in sorted(cell.rglob("*")) if p.is_file()}
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    params["parallel"]["n_jobs"] = 1
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    try:
+        result = subprocess.run(["python", "-m", "stages", "evaluate", "--setting", "mass", "--flow", "farneback",
+                                 "--input", "buffer_flow", "--params", str(tmp_path / "params.yaml")],
+                                cwd=repo, env=stage_env(), capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr[-3000:]
+        for path, old in before.items():
+            if path.suffix == ".json":
+                assert without_timing(json.loads(path.read_text())) == without_timing(json.loads(old)), path
+            else:
+                assert path.read_bytes() == old, path
+    finally:
+        for path, old in before.items():
+            path.write_bytes(old)

@@ -19,7 +19,7 @@ from tests.conftest import composed
 @pytest.fixture(scope="module")
 def sims():
     params = composed(["camera.width=256", "camera.height=256"])
-    return params, [simulate(params, "mass", "test", i) for i in range(4)]
+    return params, [simulate(params, "mass", "val", i) for i in range(4)]
 
 
 def test_rollout_from_the_true_state_reproduces_the_trajectory(sims):

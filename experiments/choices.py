@@ -1,0 +1,239 @@
+"""The val-split numbers behind the default profile's tuned constants: experiments/choices.json.
+
+Run after `make run` (it reads data/ and models/): `.venv/bin/python -m experiments.choices`. Every number
+is measured on the val split through the pipeline's own functions; the report's "How choices were made"
+section prints them beside the constant each one chose. The CNN runs retrain the default regime with one
+thing changed and score the CNN alone on the val split's matched proposals (what the train stage logs as
+val_accuracy, the default's number); the learning curve varies the iterations and the train simulations.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+from pathlib import Path
+
+from pipeline.config import load_params
+from pipeline.cpu import pin
+
+PARAMS = load_params("params.yaml")
+pin(PARAMS["cpu"])  # the stages' arithmetic, before numpy, OpenCV and torch load
+
+import numpy as np  # noqa: E402
+
+from pipeline.atomic import write_text  # noqa: E402
+from pipeline.cnn import load_checkpoint  # noqa: E402
+from pipeline.cnn_inputs import MAIN_INPUT, flow_channels  # noqa: E402
+from pipeline.dataset import load_info, load_simulation, sim_dirs  # noqa: E402
+from pipeline.motion import COLLISION  # noqa: E402
+from pipeline.scene import label_table  # noqa: E402
+
+OUT = Path("experiments/choices.json")
+SPLIT = "val"
+
+
+def farneback_scales(params: dict, settings, scales) -> dict:
+    """Farnebäck's EPE in the sphere masks and over the frame on the val windows' pairs, for each scale."""
+    from stages.common import parallel_map
+    from stages.flow import sim_flows
+
+    out = {}
+    for scale in scales:
+        p = copy.deepcopy(params)
+        p["flow"]["farneback"]["scale"] = float(scale)
+        for setting in settings:
+            jobs = [(d, setting, SPLIT, p, "farneback") for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
+            sums = sum(r[4] for r in parallel_map(sim_flows, jobs, p["parallel"], f"farneback {scale} {setting}"))
+            out.setdefault(str(scale), {})[setting] = {"mask": sums[0] / sums[1], "frame": sums[2] / sums[3]}
+    return out
+
+
+def spynet_runs(params: dict, settings, variants: dict) -> dict:
+    """SpyNet trained as the train_spynet stage trains it with one change ({name: {flow.spynet key: value}};
+    `iterations` goes to its training), then its EPE on the val windows' pairs and the milliseconds per pair
+    (one pair at a time, this process alone): what a finer scale or a longer training buys the thesis's
+    estimator."""
+    import time
+
+    import torch
+
+    from pipeline.flow import gray, spynet_flows
+    from pipeline.spynet import SpyNet, train_spynet
+    from pipeline.spynet import load_checkpoint as load_spynet
+    from stages.common import parallel_map
+    from stages.flow import sim_flows
+    from stages.train_spynet import spynet_training_set
+
+    out = {}
+    for name, change in variants.items():
+        p = copy.deepcopy(params)
+        sp = p["flow"]["spynet"]
+        sp.update({k: v for k, v in change.items() if k != "iterations"})
+        if "iterations" in change:
+            sp["train"]["iterations"] = change["iterations"]
+        if change:
+            torch.manual_seed(int(p["seed"]))
+            model = SpyNet(levels=int(sp["levels"]))
+            ones, twos, flows, weights = spynet_training_set(p, Path("data/sims"))
+            train_spynet(model, ones, twos, flows, [int(i) for i in sp["train"]["iterations"]],
+                         int(sp["train"]["batch_size"]), float(sp["train"]["lr"]), int(p["seed"]), weights=weights,
+                         crop=int(sp["train"]["crop"]))
+        else:  # the train_spynet stage's own
+            model = load_spynet(Path("models/spynet/model.pt"))
+        row = {**change, "epe": {}}
+        model.eval()
+        for setting in settings:
+            jobs = [(d, setting, SPLIT, p, "spynet", model) for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
+            sums = sum(r[4] for r in parallel_map(sim_flows, jobs, p["parallel"], f"spynet {name} {setting}"))
+            row["epe"][setting] = {"mask": sums[0] / sums[1], "frame": sums[2] / sums[3]}
+        frames = gray(load_simulation(sim_dirs(Path("data/sims") / settings[0] / SPLIT)[0], frame_ids=[1, 2],
+                                      with_masks=False).frames)
+        with torch.inference_mode():
+            spynet_flows(model, frames[:1], frames[1:], float(sp["scale"]))  # warm-up
+            began = time.perf_counter()
+            for _ in range(20):
+                spynet_flows(model, frames[:1], frames[1:], float(sp["scale"]))
+        row["ms_per_pair"] = 1e3 * (time.perf_counter() - began) / 20
+        out[name] = row
+        print("spynet", name, row, flush=True)
+    return out
+
+
+def cnn_runs(params: dict, settings, flow: str, variants: dict) -> dict:
+    """CNN-alone val accuracy of the default regime with each variant's changes ({name: {train key: value}};
+    `train_sims` keeps the first n train simulations)."""
+    import torch
+
+    from pipeline.training import evaluate_accuracy, train_classifier
+    from stages.train import build_dataset
+
+    torch.set_num_threads(int(params["cpu"]["threads"]))
+    out = {}
+    for setting in settings:
+        data = {}
+        for name, change in variants.items():
+            tr = {**params["train"], **{k: v for k, v in change.items() if k != "train_sims"}}
+            key = (tr["crop"], tr["size"])
+            if key not in data:
+                data[key] = (build_dataset(setting, flow, "train", params, MAIN_INPUT, tr),
+                             build_dataset(setting, flow, SPLIT, params, MAIN_INPUT, tr))
+            (x, y), (xv, yv) = data[key]
+            if "train_sims" in change:  # the rows of the first n simulations (build_dataset keeps sim order)
+                keep = _first_sims(setting, flow, params, change["train_sims"])
+                x, y = x[keep], y[keep]
+            model = train_classifier(x, y, xv, yv, len(label_table(setting, params["world"])), tr, int(params["seed"]),
+                                     flows=flow_channels("buffer_flow", int(params["buffer"]["q"])))
+            out.setdefault(setting, {})[name] = {"val_accuracy": evaluate_accuracy(model, xv, yv)[1],
+                                                 "train_samples": len(x), **change}
+            print(setting, name, out[setting][name], flush=True)
+    return out
+
+
+def _first_sims(setting: str, flow: str, params: dict, n: int) -> np.ndarray:
+    from stages.train import read_proposals
+
+    table = read_proposals(Path("data/proposals") / setting / flow / "train.parquet", "ours")
+    table = table[table["gt_ball"] >= 0].sort_values(["sim", "window", "proposal", "frame"])
+    sims = table.drop_duplicates(["sim", "window", "proposal"])["sim"].to_numpy()
+    kept = np.unique(sims)[:n]
+    return np.flatnonzero(sims <= kept[-1])
+
+
+def detector_inputs(params: dict, settings, flows) -> dict:
+    """The committed CNN (trained on our proposals) on the val spheres both detectors matched, fed our circles
+    and the thesis detector's (~0.39 px larger): does training on ours only cost the thesis's estimator?"""
+    import torch
+
+    from pipeline.training import evaluate_accuracy
+    from stages.train import read_proposals, sim_inputs
+
+    q, tr, out = int(params["buffer"]["q"]), params["train"], {}
+    for setting in settings:
+        for flow in flows:
+            model, _ = load_checkpoint(Path("models") / setting / flow / MAIN_INPUT / "model.pt", setting, MAIN_INPUT)
+            source = Path("data/proposals") / setting / flow / f"{SPLIT}.parquet"
+            tables = {d: read_proposals(source, d) for d in ("ours", "thesis")}
+            tables = {d: t[t["gt_ball"] >= 0] for d, t in tables.items()}
+            keys = [set(map(tuple, t[["sim", "window", "gt_ball"]].drop_duplicates().to_numpy())) for t in tables.values()]
+            both = keys[0] & keys[1]
+            row = {"spheres": len(both)}
+            for detector, table in tables.items():
+                inside = [tuple(k) in both for k in table[["sim", "window", "gt_ball"]].to_numpy()]
+                xs, ys = [], []
+                for s, rows in table[inside].groupby("sim", sort=True):
+                    x, y = sim_inputs(Path("data/sims") / setting / SPLIT / f"sim-{s:05d}",
+                                      Path("data/flow") / setting / flow / SPLIT / f"sim-{s:05d}.npz", rows, q,
+                                      "buffer_flow", int(tr["crop"]), int(tr["size"]))
+                    xs += x
+                    ys += y
+                with torch.no_grad():
+                    row[detector] = evaluate_accuracy(model, np.stack(xs).astype(np.float32), np.asarray(ys))[1]
+            out.setdefault(setting, {})[flow] = row
+    return out
+
+
+def appearance_and_motion(params: dict, settings) -> dict:
+    """What the evidence's noise levels stand for, on the val split: the chromaticity error of our proposals'
+    mean colour, the share of spheres slipping at t+q (contact-point speed > 0.02 m/s) and the share of
+    windows whose buffer holds a collision (a sphere's true speed between the buffer frames changes by more than
+    pipeline.motion.COLLISION, 3 px/frame², more than friction can)."""
+    import pandas as pd
+
+    out = {}
+    for setting in settings:
+        table = pd.read_parquet(Path("data/proposals") / setting / "farneback" / f"{SPLIT}.parquet")
+        table = table[(table["detector"] == "ours") & (table["gt_ball"] >= 0)].drop_duplicates(["sim", "window", "proposal"])
+        chroma_err, slipping, collisions, windows = [], [], 0, 0
+        q = int(params["buffer"]["q"])
+        for sim_index, rows in table.groupby("sim"):
+            folder = Path("data/sims") / setting / SPLIT / f"sim-{int(sim_index):05d}"
+            info = load_info(folder)
+            sim = load_simulation(folder, images=False)
+            for _, r in rows.iterrows():
+                true = np.asarray(info[str(int(r["gt_ball"]))]["color"], float)
+                seen = np.array([r["red"], r["green"], r["blue"]])
+                chroma_err.append(np.abs(seen / seen.sum() - true / true.sum()).max())
+            speed = np.linalg.norm(np.diff(sim.positions_px(), axis=1), axis=-1)  # (n, T-1) px/frame
+            for t in sorted(set(rows["window"].astype(int))):
+                windows += 1
+                collisions += bool((np.abs(np.diff(speed[:, t + 1:t + q], axis=1)) > COLLISION).any())
+                state = sim.states[:, t + q]
+                radius = np.array([sim.balls[i].radius for i in range(len(sim.balls))])
+                contact = state[:, 7:10] + np.cross(state[:, 10:13], np.column_stack([0 * radius, 0 * radius, -radius]))
+                slipping += (np.linalg.norm(contact[:, :2], axis=1) > 0.02).tolist()
+        out[setting] = {"chroma_error": {"mean": float(np.mean(chroma_err)), "p95": float(np.percentile(chroma_err, 95))},
+                        "slipping_share": float(np.mean(slipping)), "collision_windows_share": collisions / windows}
+    return out
+
+
+def main() -> None:
+    params = PARAMS
+    settings = params["grid"]["settings"]
+    weak = [s for s in ("friction", "mass_friction") if s in settings]
+    its = int(params["train"]["iterations"])
+    curve = {f"iterations {n}": {"iterations": n} for n in (its // 2, 2 * its, 4 * its)}
+    curve.update({f"train sims {n}": {"train_sims": n} for n in (12, 24)})
+    curve[f"size {int(params['train']['crop'])} (no resize)"] = {"size": int(params["train"]["crop"])}
+    curve["full frame"] = {"crop": 0}  # the input buffer_flow-fullframe: the whole frame resized, no crop
+    result = {
+        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
+        "split": SPLIT,
+        "farneback_scale": farneback_scales(params, settings, (0.25, 1.0)),  # 0.5: the flow stage's own val EPE
+        "evidence": appearance_and_motion(params, settings),
+        "detector_inputs": detector_inputs(params, settings, ["farneback"]),
+        # the default regime's val accuracy is the train stage's (dvclive/.../metrics.json: the same run)
+        "cnn": cnn_runs(params, settings, "farneback", {"no augmentation": {"augment": False},
+                                                       "lr 0.1 (the thesis's)": {"lr": 0.1}}),
+        "learning_curve": cnn_runs(params, weak, "farneback", curve),
+        "spynet": spynet_runs(params, settings, {
+            "as configured": {},
+            f"scale {2 * float(params['flow']['spynet']['scale'])}": {"scale": 2 * float(params["flow"]["spynet"]["scale"])},
+            "iterations x2": {"iterations": [2 * int(i) for i in params["flow"]["spynet"]["train"]["iterations"]]}}),
+    }
+    write_text(OUT, json.dumps(result, indent=2) + "\n")
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

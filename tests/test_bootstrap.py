@@ -1,0 +1,92 @@
+"""The uncertainty of every scored number: per-simulation sums, the paired bootstrap over simulations."""
+
+import numpy as np
+
+from pipeline.deanimate import Prediction
+from pipeline.evaluation import Score, bootstrap, timing
+from pipeline.metrics import mean_sd
+
+
+def simulated_scores(rng, shift=0.0, sims=30):
+    """Per-simulation Scores of an estimator whose position errors are `shift` px above a common baseline."""
+    scores = []
+    for s in range(sims):
+        score = Score(20)
+        n = int(rng.integers(2, 5))
+        score.tally.tp, score.tally.fn, score.tally.fp = n, 3 - n if n < 3 else 0, int(rng.integers(0, 2))
+        score.tally.ious = rng.uniform(0.9, 1.0, n).tolist()
+        score.label_hits = (rng.random(n) < 0.8).tolist()
+        score.cnn_hits = (rng.random(n) < 0.6).tolist()
+        score.recon = rng.uniform(0.001, 0.003, 2).tolist()
+        for w in range(1, 21):
+            base = rng.gamma(2.0, w / 4, n)
+            score.errors.pos[w] = (base + shift).tolist()
+            score.errors.vel[w] = (base / 10).tolist()
+        scores.append(score)
+    return scores
+
+
+def merged(scores):
+    total = Score(20)
+    for score in scores:
+        total.merge(score)
+    return total
+
+
+def test_values_are_the_pooled_numbers_of_the_merged_score():
+    scores = simulated_scores(np.random.default_rng(0))
+    out = bootstrap({"ours": [s.terms() for s in scores], "thesis": [s.terms() for s in scores]}, 200, 1)
+    m = merged(scores).metrics(1.0)
+    for key in ("accuracy", "recall", "precision", "f1", "miou"):
+        assert np.isclose(out[f"detection.{key}"]["ours"]["value"], m["detection"][key])
+    assert np.isclose(out["label_accuracy"]["ours"]["value"], m["label_accuracy"])
+    assert np.isclose(out["label_accuracy_cnn"]["ours"]["value"], m["label_accuracy_cnn"])
+    assert np.isclose(out["recon_mse"]["ours"]["value"], m["recon_mse"])
+    for k in ("1", "5", "10", "20"):
+        assert np.isclose(out[f"position.{k}"]["ours"]["value"], m["position_error"][k]["mean"])
+        assert np.isclose(out[f"position_sd.{k}"]["ours"]["value"], m["position_error"][k]["sd"])
+        assert np.isclose(out[f"velocity.{k}"]["ours"]["value"], m["velocity_error"][k]["mean"])
+        lo, hi = out[f"position.{k}"]["ours"]["ci"]
+        assert lo < m["position_error"][k]["mean"] < hi
+
+
+def test_the_same_estimator_twice_differs_by_exactly_nothing():
+    terms = [s.terms() for s in simulated_scores(np.random.default_rng(1))]
+    out = bootstrap({"ours": terms, "thesis": terms}, 300, 2)
+    for row in out.values():
+        diff = row["ours_minus_thesis"]
+        assert diff["value"] == 0 and diff["ci"] == [0, 0] and diff["verdict"] == "no difference measured"
+
+
+def test_a_shift_is_called_only_where_the_interval_excludes_zero():
+    rng = np.random.default_rng(2)
+    base = simulated_scores(np.random.default_rng(3))
+    worse = simulated_scores(np.random.default_rng(3), shift=1.0)  # the same draws, 1 px more at every step
+    out = bootstrap({"ours": [s.terms() for s in base], "thesis": [s.terms() for s in worse]}, 500, 4)
+    for k in ("1", "20"):
+        d = out[f"position.{k}"]["ours_minus_thesis"]
+        assert np.isclose(d["value"], -1.0) and d["verdict"] == "better" and d["ci"][1] < 0
+    # an independent estimator of the same quality: noise only, and the interval says so
+    other = simulated_scores(rng)
+    out = bootstrap({"ours": [s.terms() for s in base], "thesis": [s.terms() for s in other]}, 500, 4)
+    assert out["label_accuracy"]["ours_minus_thesis"]["verdict"] == "no difference measured"
+    assert out["label_accuracy"]["ours_minus_thesis"]["ci"][0] < 0 < out["label_accuracy"]["ours_minus_thesis"]["ci"][1]
+
+
+def test_the_bootstrap_is_seeded():
+    terms = {"ours": [s.terms() for s in simulated_scores(np.random.default_rng(5))],
+             "thesis": [s.terms() for s in simulated_scores(np.random.default_rng(6))]}
+    assert bootstrap(terms, 100, 7) == bootstrap(terms, 100, 7)
+    assert bootstrap(terms, 100, 7) != bootstrap(terms, 100, 8)
+
+
+def test_timing_is_paired_over_the_timed_windows():
+    def pred(elapsed):
+        return Prediction(*([None] * 7), timings={"flow": elapsed / 2, "detection": 0.0, "cnn": elapsed / 2,
+                                                  "physics": 0.0}, elapsed=elapsed)
+    rng = np.random.default_rng(8)
+    slow = rng.uniform(0.05, 0.15, 24)  # windows differ a lot; ours is 10 ms faster on each
+    out = timing({"ours": [pred(t - 0.01) for t in slow], "thesis": [pred(t) for t in slow]}, 400, 9)
+    assert out["ours"]["mean"] == mean_sd(slow - 0.01)["mean"] and out["ours"]["windows"] == 24
+    assert np.isclose(out["ours_minus_thesis"]["value"], -0.01) and out["ours_minus_thesis"]["verdict"] == "better"
+    assert np.isclose(out["ours"]["breakdown"]["flow"], np.mean(slow - 0.01) / 2)
