@@ -98,7 +98,8 @@ def proposal_table(params: dict, res, published: dict) -> list[str]:
             for split, det in ((split, det) for split in SCORED_SPLITS for det in ("ours", "thesis")
                                if pm and det in pm[split]):
                 d = pm[split][det]
-                rows.append([s, flow, split, det, fmt(d["centre_error_px"]["mean"], 3), fmt(d["radius_error_px"]["mean"], 3),
+                rows.append([s, flow, split, det, fmt(d["centre_error_px"]["mean"], 3),
+                             fmt(d["radius_error_px"]["mean"], 3),
                              fmt(d["velocity_l1"]["ours"]["mean"], 3), fmt(d["velocity_l1"]["ours"]["median"], 3),
                              fmt(d["velocity_l1"]["flow"]["mean"], 3), fmt(d["velocity_l1"]["flow"]["median"], 3)])
     return ["Proposal quality at t+q over the matched proposals (pixels; velocity in pixels per frame, L1 against "
@@ -365,9 +366,9 @@ def validation_table(params: dict, res, published: dict) -> list[str]:
                   rows), ""]
 
 
-TABLES = (header, choices_section, detection_table, proposal_table, reconstruction_table, time_label_table, time_breakdown_table,
-          error_table, millimetre_table, reference_table, difference_table, validation_table, ablation_table,
-          flow_table)
+TABLES = (header, choices_section, detection_table, proposal_table, reconstruction_table, time_label_table,
+          time_breakdown_table, error_table, millimetre_table, reference_table, difference_table, validation_table,
+          ablation_table, flow_table)
 
 
 def markdown(params: dict, res, published: dict) -> str:
