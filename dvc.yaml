@@ -347,6 +347,7 @@ stages:
       - world
       - train.crop
       - train.size
+      - train.iterations
       - evaluate
     outs:
       - reports:

@@ -147,3 +147,26 @@ def test_evaluate_scores_the_same_on_one_worker(repo, tmp_path):
     finally:
         for path, old in before.items():
             path.write_bytes(old)
+
+
+def test_the_choices_experiment_measures_on_val(repo):
+    """experiments/choices.py runs on the pipeline's outputs and writes what the report's protocol section reads."""
+    path = repo / "experiments" / "choices.json"
+    committed = path.read_bytes()
+    try:
+        result = subprocess.run(["python", "-m", "experiments.choices"], cwd=repo, env=stage_env(),
+                                capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr[-3000:]
+        out = json.loads(path.read_text())
+        settings = SMOKE["grid"]["settings"]
+        assert out["split"] == "val" and set(out["farneback_scale"]["1.0"]) == set(settings)
+        assert set(out["cnn"]) == set(settings) and set(out["learning_curve"]) == {"friction"}
+        assert all(0 <= r["val_accuracy"] <= 1 for runs in out["cnn"].values() for r in runs.values())
+        assert set(out["spynet"]) >= {"as configured"} and all(r["ms_per_pair"] > 0 for r in out["spynet"].values())
+        for r in (out["detector_inputs"][s]["farneback"] for s in settings):
+            assert r["spheres"] > 0 and 0 <= r["ours"] <= 1 and 0 <= r["thesis"] <= 1
+        # the configured SpyNet is the train_spynet stage's: its val EPE is the flow stage's
+        epe = json.loads((repo / "metrics" / "flow" / "mass" / "spynet.json").read_text())["flow_epe"]["val"]["mask"]
+        assert np.isclose(out["spynet"]["as configured"]["epe"]["mass"]["mask"], epe)
+    finally:
+        path.write_bytes(committed)
