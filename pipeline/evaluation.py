@@ -142,6 +142,24 @@ STATISTICS = {**{f"detection.{k}": ("detection", _detection(k)) for k in ("accur
               **{f"{what}_sd.{k}": (f"{what}_error.{k}", _sd) for what in ("position", "velocity") for k in REPORT_STEPS}}
 
 
+def _weights(n: int, draws: int, seed: int) -> np.ndarray:
+    """(draws, n) multinomial counts: each row one resample of the n units with replacement."""
+    return np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=draws).astype(float)
+
+
+def _interval(draws: np.ndarray, level: float) -> list[float]:
+    return np.percentile(draws, [100 * (1 - level) / 2, 100 * (1 + level) / 2]).tolist()
+
+
+def _difference(value: float, draws: np.ndarray, level: float, higher_better: bool) -> dict:
+    """A difference with its interval and the verdict: better or worse only where the interval excludes zero."""
+    ci = _interval(draws, level)
+    verdict = "no difference measured"
+    if ci[0] > 0 or ci[1] < 0:
+        verdict = "better" if (ci[0] > 0) == higher_better else "worse"
+    return {"value": value, "ci": ci, "verdict": verdict}
+
+
 def bootstrap(terms: dict[str, list[dict]], draws: int, seed: int, level: float = 0.95) -> dict:
     """Paired bootstrap over simulations: terms {estimator: [Score.terms() of each simulation]} (the same
     simulations in the same order for every estimator). For every statistic: each estimator's value and
@@ -149,25 +167,21 @@ def bootstrap(terms: dict[str, list[dict]], draws: int, seed: int, level: float 
     interval and a verdict (`<first>_minus_<other>`): `better` or `worse` (for an SD `smaller` or `larger`)
     only where the interval excludes zero, else `no difference measured`."""
     names = list(terms)
-    n = len(terms[names[0]])
-    weights = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=draws).astype(float)  # (B, S)
-    lo, hi = 100 * (1 - level) / 2, 100 * (1 + level) / 2
+    weights = _weights(len(terms[names[0]]), draws, seed)  # (B, S)
+    sums = {name: {key: np.array([t[key] for t in terms[name]], dtype=float) for key in terms[name][0]}
+            for name in names}  # (S, K) per Score.terms entry
+    resampled = {name: {key: weights @ per_sim for key, per_sim in sums[name].items()} for name in names}
     out = {}
     for stat, (key, fn) in STATISTICS.items():
-        values, draws_of = {}, {}
-        for name in names:
-            per_sim = np.array([t[key] for t in terms[name]], dtype=float)  # (S, K)
-            values[name] = float(fn(per_sim.sum(0)))
-            draws_of[name] = fn(weights @ per_sim)
-        row = {name: {"value": values[name], "ci": np.percentile(draws_of[name], [lo, hi]).tolist()} for name in names}
+        values = {name: float(fn(sums[name][key].sum(0))) for name in names}
+        draws_of = {name: fn(resampled[name][key]) for name in names}
+        row = {name: {"value": values[name], "ci": _interval(draws_of[name], level)} for name in names}
         for other in names[1:]:
-            diff = draws_of[names[0]] - draws_of[other]
-            ci = np.percentile(diff, [lo, hi]).tolist()
-            sign = 1 if stat in HIGHER_BETTER else -1
-            verdict = ("better" if sign * ci[0] > 0 else "worse") if ci[0] > 0 or ci[1] < 0 else "no difference measured"
+            diff = _difference(values[names[0]] - values[other], draws_of[names[0]] - draws_of[other], level,
+                               stat in HIGHER_BETTER)
             if stat.split(".")[0].endswith("_sd"):
-                verdict = {"better": "smaller", "worse": "larger"}.get(verdict, verdict)
-            row[f"{names[0]}_minus_{other}"] = {"value": values[names[0]] - values[other], "ci": ci, "verdict": verdict}
+                diff["verdict"] = {"better": "smaller", "worse": "larger"}.get(diff["verdict"], diff["verdict"])
+            row[f"{names[0]}_minus_{other}"] = diff
         out[stat] = row
     return out
 
@@ -178,18 +192,13 @@ def timing(timed: dict[str, list], draws: int, seed: int, level: float = 0.95) -
     names = list(timed)
     elapsed = {name: np.array([p.elapsed for p in preds]) for name, preds in timed.items()}
     n = len(elapsed[names[0]])
-    weights = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=draws) / n
-    lo, hi = 100 * (1 - level) / 2, 100 * (1 + level) / 2
-    out = {name: {**mean_sd(elapsed[name]), "ci": np.percentile(weights @ elapsed[name], [lo, hi]).tolist(),
-                  "windows": n,
+    weights = _weights(n, draws, seed) / n
+    out = {name: {**mean_sd(elapsed[name]), "ci": _interval(weights @ elapsed[name], level), "windows": n,
                   "breakdown": {k: float(np.mean([p.timings[k] for p in timed[name]])) for k in timed[name][0].timings}}
            for name in names}
     for other in names[1:]:
-        diff = weights @ (elapsed[names[0]] - elapsed[other])
-        ci = np.percentile(diff, [lo, hi]).tolist()
-        verdict = ("better" if ci[1] < 0 else "worse") if ci[0] > 0 or ci[1] < 0 else "no difference measured"
-        out[f"{names[0]}_minus_{other}"] = {"value": float(elapsed[names[0]].mean() - elapsed[other].mean()), "ci": ci,
-                                        "verdict": verdict}
+        out[f"{names[0]}_minus_{other}"] = _difference(float(elapsed[names[0]].mean() - elapsed[other].mean()),
+                                                       weights @ (elapsed[names[0]] - elapsed[other]), level, False)
     return out
 
 
