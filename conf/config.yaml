@@ -47,8 +47,9 @@ flow:
     train: 4
     val: 2
     test: 6             # the bootstrap resamples whole simulations, so 6 windows of one count as one draw
-  # Splits that also store backward flows: only the thesis's backtracking reads them, for its proposals' scores
-  # (the evaluate stage computes every flow from the raw frames; on test that would double the flow stage's work).
+  # The flow stage stores the flows of train and val, the splits later stages read (pipeline/scene.py FLOW_SPLITS;
+  # the evaluate stage computes every flow from the raw test frames). Of those, the splits that also store backward
+  # flows: only the thesis's backtracking reads them, for its proposals' scores.
   backward_splits: [val]
   farneback:            # OpenCV's standard parameters, on frames resized by `scale`
     scale: 0.5          # 256 -> 128 px: displacements halve into the pyramid's reach (1.0: the thesis)
@@ -90,6 +91,7 @@ evaluate:
   precision: float32    # the CNN and SpyNet at test time; bfloat16 (faster, needs cpu.isa: native and AVX512-BF16 or AMX)
   timed_windows: 24     # test windows timed apart, on an otherwise idle machine (the scoring runs in parallel)
   bootstrap: 2000       # resamples of whole simulations for every 95% interval
+  calibrate: false      # ours: divide out what the renderer does to a sphere's radius and colour (pipeline/deanimate.py)
 
 # The arithmetic of every stage (pipeline/cpu.py): which instruction set numpy, OpenCV, OpenBLAS, MKL and
 # torch may use, and torch's threads. avx2: the same bits on any x86-64 CPU with AVX2; native: this CPU's.

@@ -27,12 +27,13 @@ import torch
 from pipeline.camera import Camera
 from pipeline.cnn import fuse_batch_norm
 from pipeline.cnn_inputs import flow_boxes, proposal_input
+from pipeline.detection import detect
 from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import for_inference
 from pipeline.motion import Replay
-from pipeline.proposals import window_proposals
+from pipeline.proposals import mean_colour, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
 
@@ -92,6 +93,39 @@ def start_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=
     return collect
 
 
+CALIBRATION_GREY = 0.5     # the albedo of the calibration spheres: mid-range, so no channel clips
+CALIBRATION_POSES = 16     # orientations drawn (a rolling sphere's silhouette depends on how its mesh is turned)
+
+
+def renderer_calibration(camera: Camera, world: dict, fps: int, segments: int) -> tuple[float, np.ndarray]:
+    """What the renderer does to a sphere, measured on spheres of every radius of the world that it draws at
+    the floor's centre in CALIBRATION_POSES random orientations: (the detected radius over the true one, the
+    mean colour over the albedo (3,)), averaged.
+
+    A tessellated sphere's silhouette is a polygon inside its circle, so our detector finds it ~0.4% small
+    (0.05-0.09 px here, more or less as the mesh is turned); the light shades its pixels to ~0.8 of its albedo
+    on average, so the mean colour inside the circle, drawn again by the renderer, comes out darker twice.
+    Dividing them out recovers the sphere itself: its radius, and the colour the renderer should be given.
+    """
+    radii = np.array(sorted({float(r) for r in world["radii"]}))
+    xs = (np.arange(len(radii)) - (len(radii) - 1) / 2) * 2.5 * radii.max()
+    balls = [Ball(label=0, color=(CALIBRATION_GREY,) * 3, radius=float(r), mass=1.0, rolling_friction=0.0,
+                  lateral_friction=0.0, spinning_friction=0.0, restitution=0.0) for r in radii]
+    positions = np.column_stack([xs, np.zeros_like(xs), radii])
+    true = np.column_stack([camera.project(positions), camera.sphere_radius_px(radii)])
+    turns = np.random.default_rng(0).normal(size=(CALIBRATION_POSES, len(radii), 4))
+    ratios, colours = [], []
+    with World(world, camera, balls, fps, segments) as sim:
+        for turn in turns / np.linalg.norm(turns, axis=-1, keepdims=True):  # uniform random rotations
+            sim.reset(positions, np.zeros_like(positions), orientations=turn)
+            frame = sim.render()[0]
+            found = detect(frame)
+            nearest = np.array([found[np.argmin(np.hypot(*(found[:, :2] - c[:2]).T))] for c in true])
+            ratios += (nearest[:, 2] / true[:, 2]).tolist()
+            colours.append(mean_colour(frame, nearest))
+    return float(np.mean(ratios)), np.concatenate(colours).mean(axis=0) / CALIBRATION_GREY
+
+
 class Deanimator:
     def __init__(self, cnn, meta: dict, params: dict, camera: Camera, fps: int, flow: str, estimator: str,
                  spynet=None):
@@ -107,6 +141,9 @@ class Deanimator:
         self.world = params["world"]
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
                        if estimator == "ours" else None)  # the physics our velocity and labels know
+        # ours: the sphere's own radius and colour, not its rendered silhouette's and shading's (the thesis: as seen)
+        self.calibration = (renderer_calibration(camera, self.world, fps, int(params["camera"]["sphere_segments"]))
+                            if estimator == "ours" and params["evaluate"]["calibrate"] else None)
 
     def balls(self, labels: np.ndarray, radii_m: np.ndarray, colours: np.ndarray) -> list[Ball]:
         table = self.meta["labels"]
@@ -196,7 +233,11 @@ class Deanimator:
         velocity_px = v_ours if self.estimator == "ours" else v_flow
 
         began = time.perf_counter()
-        probs = self.classify(frames, [forward[i] for i in sorted(forward)], circles)
+        probs = self.classify(frames, [forward[i] for i in sorted(forward)], circles)  # what the CNN trained on
+        if self.calibration is not None:
+            ratio, shading = self.calibration
+            circles = np.concatenate([circles[..., :2], circles[..., 2:] / ratio], axis=-1)
+            colours = np.clip(colours / shading, 0.0, 1.0)
         cnn_labels, labels = probs.argmax(1), self.label(probs, circles, colours)
         timings["cnn"] = time.perf_counter() - began
 

@@ -18,51 +18,85 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.metrics import DetectionTally, mean_l1, mean_sd, recon_mse
+from pipeline.metrics import DetectionTally, mean_l1, mean_sd, recon_mse, spread
 from pipeline.physics import rolling_spin
 
 REPORT_STEPS = (1, 5, 10, 20)
 REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels")
+# What each scored sphere's true motion does (`conditions`), to break the errors down by (`StepErrors.breakdown`).
+SLIP_SPEED = 0.05   # m/s: the contact point's speed above which a sphere slips (a rolling one's is ~0)
+COLLISION_DV = 0.3  # m/s: a change of velocity in one frame that friction cannot make (mu g / fps ~ 0.16 m/s)
+START_BIN = 10      # frames: window starts are grouped by this
+CONDITIONS = ("start", "slipping", "collision_buffer", "collision_horizon")
 HIGHER_BETTER = ("detection.accuracy", "detection.recall", "detection.precision", "detection.f1",
                  "detection.miou", "label_accuracy", "label_accuracy_cnn")
 
 
+def conditions(states: np.ndarray, radii: np.ndarray, t: int, q: int, future: int) -> dict[str, np.ndarray]:
+    """(n,) per sphere of a simulation's true states (n, T, 13), for the window starting at t: the start's bin;
+    whether the sphere slips at t+q (where the rolling spin is wrong); whether it collides inside the buffer
+    (frames t+1 .. t+q) or the horizon (t+q .. t+q+future)."""
+    last = t + q
+    v, w = states[:, last, 7:10], states[:, last, 10:13]
+    contact = np.hypot(v[:, 0] - radii * w[:, 1], v[:, 1] + radii * w[:, 0])  # v + omega x (0, 0, -r)
+    hit = np.linalg.norm(np.diff(states[:, :, 7:9], axis=1), axis=-1) > COLLISION_DV  # (n, T - 1): k -> k + 1
+    return {"start": np.full(len(radii), t // START_BIN * START_BIN), "slipping": contact > SLIP_SPEED,
+            "collision_buffer": hit[:, t + 1:last].any(axis=1), "collision_horizon": hit[:, last:last + future].any(axis=1)}
+
+
 class StepErrors:
-    """Per-sphere L1 errors at each future step, pooled over windows."""
+    """Per-sphere L1 errors at each future step, pooled over windows, with each sphere's `conditions`."""
 
     def __init__(self, future: int):
         self.pos = [[] for _ in range(future + 1)]
         self.vel = [[] for _ in range(future + 1)]
+        self.tags = {name: [] for name in CONDITIONS}
 
-    def add(self, camera, fps, states_pred, pos_true, vel_true) -> None:
-        """states_pred (steps + 1, N, 13) against true pixels pos/vel (N, steps + 1, 2)."""
+    def add(self, camera, fps, states_pred, pos_true, vel_true, tags: dict[str, np.ndarray]) -> None:
+        """states_pred (steps + 1, N, 13) against true pixels pos/vel (N, steps + 1, 2); tags: `conditions` (N,)."""
         pos = camera.project(states_pred[..., 0:3])  # (steps+1, N, 2)
         vel = camera.velocity_to_pixels(states_pred[..., 0:3], states_pred[..., 7:10], fps)
         for w in range(1, len(self.pos)):
             self.pos[w] += mean_l1(pos[w], pos_true[:, w]).tolist()
             self.vel[w] += mean_l1(vel[w], vel_true[:, w]).tolist()
+        for name in CONDITIONS:
+            self.tags[name] += np.asarray(tags[name]).tolist()
 
     def merge(self, other: "StepErrors") -> None:
         for mine, theirs in ((self.pos, other.pos), (self.vel, other.vel)):
             for w in range(len(mine)):
                 mine[w] += theirs[w]
+        for name in CONDITIONS:
+            self.tags[name] += other.tags[name]
 
     def summary(self, steps=None) -> dict:
         steps = steps or range(1, len(self.pos))
         ok = bool(self.pos[1])
         return {
-            "position_error": {str(w): mean_sd(self.pos[w]) if ok else None for w in steps},
-            "velocity_error": {str(w): mean_sd(self.vel[w]) if ok else None for w in steps},
+            "position_error": {str(w): spread(self.pos[w]) if ok else None for w in steps},
+            "velocity_error": {str(w): spread(self.vel[w]) if ok else None for w in steps},
         }
 
+    def breakdown(self, step: int) -> dict:
+        """The position error at `step` for each value of each condition: {condition: {value: spread and n}}."""
+        errors = np.asarray(self.pos[step], dtype=float)
+        out = {}
+        for name, values in self.tags.items():
+            v = np.asarray(values)
+            out[name] = {str(k).lower(): {**spread(errors[v == k]), "n": int((v == k).sum())} for k in np.unique(v)}
+        return out
+
     def rows(self) -> list[dict]:
-        """Per-step means and SDs 1..future: the plot files."""
+        """Per-step mean, SD, median and 10th / 90th percentiles 1..future: the plot files."""
         curves = self.summary()
         out = []
         for w in range(1, len(self.pos)):
-            pos, vel = curves["position_error"][str(w)], curves["velocity_error"][str(w)]
-            out.append({"step": w, "position_error": pos and pos["mean"], "position_sd": pos and pos["sd"],
-                        "velocity_error": vel and vel["mean"], "velocity_sd": vel and vel["sd"]})
+            row = {"step": w}
+            for what in ("position", "velocity"):
+                c = curves[f"{what}_error"][str(w)] or {}
+                row.update({f"{what}_error": c.get("mean"), f"{what}_sd": c.get("sd"), f"{what}_median": c.get("median"),
+                            f"{what}_p10": c.get("p10"), f"{what}_p90": c.get("p90")})
+            out.append(row)
         return out
 
 
@@ -110,6 +144,10 @@ class Score:
             "matched_spheres": len(self.label_hits),
             "mm_per_px": mm_per_px,
             "reference": {name: ref.summary(REPORT_STEPS) for name, ref in self.refs.items()},
+            # where the error at the last reported step comes from: it, and each reference's, by condition
+            "position_error_by": {"step": REPORT_STEPS[-1], "estimator": self.errors.breakdown(REPORT_STEPS[-1]),
+                                  **{name: ref.breakdown(REPORT_STEPS[-1]) for name, ref in self.refs.items()}}
+            if self.label_hits else None,
         }
 
 
@@ -215,6 +253,7 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
     exact = (true[:, 0:3], true[:, 7:10], true[:, 10:13], true[:, 3:7])
     flat = np.column_stack([true[:, 0:2], radii])
     linear = (flat, true[:, 7:10] * [1, 1, 0], rolling_spin(true[:, 7:10] * [1, 1, 0], radii), None)
+    tags = conditions(sim.states, radii, t, q, future)
     first = next(iter(deanimators.values()))
     shared = {ref: first.rollout(sim.balls, *start[:3], future, orientations=start[3])[0]  # estimator-free
               for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
@@ -225,17 +264,20 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
         if pairs:
             g = np.array([p[0] for p in pairs])
             k = np.array([p[1] for p in pairs])
-            score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px])
+            score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px],
+                             {name: v[g] for name, v in tags.items()})
             true_labels = np.array([sim.balls[i].label for i in g])
             score.label_hits += (pred.labels[k] == true_labels).tolist()
             score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
         score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
         predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
         relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b for i, b in enumerate(sim.balls)]
-        rolled = {**shared, "gt_state_cnn_labels": first.rollout(relabelled, *exact[:3], future,
-                                                                  orientations=exact[3])[0]}
+        # every label right: the same rollout as gt_state's (a world is deterministic), not run again
+        same = relabelled == list(sim.balls)
+        rolled = {**shared, "gt_state_cnn_labels": shared["gt_state"] if same else
+                  first.rollout(relabelled, *exact[:3], future, orientations=exact[3])[0]}
         for ref, states in rolled.items():
-            score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px])
+            score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px], tags)
 
 
 def timed_predictions(deanimators: dict, buffers: list[list[np.ndarray]], future: int) -> dict[str, list]:

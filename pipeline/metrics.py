@@ -282,3 +282,12 @@ def mean_sd(values) -> dict[str, float]:
     if not np.all(np.isfinite(v)):
         raise ValueError("mean_sd: values must be finite")
     return {"mean": float(v.mean()), "sd": float(v.std(ddof=0))}
+
+
+def spread(values) -> dict[str, float]:
+    """mean_sd with the median and the 10th and 90th percentiles: the future errors have a heavy tail (a few
+    windows fail badly), which a mean and an SD alone hide."""
+    v = np.asarray(values, dtype=float).ravel()
+    out = mean_sd(v)
+    p10, median, p90 = np.percentile(v, [10, 50, 90]).tolist()
+    return {**out, "median": median, "p10": p10, "p90": p90}

@@ -96,7 +96,7 @@ def proposal_table(params: dict, res, published: dict) -> list[str]:
         for flow in params["grid"]["flows"]:
             pm = res.proposals(s, flow)
             for split, det in ((split, det) for split in SCORED_SPLITS for det in ("ours", "thesis")
-                               if pm and det in pm[split]):
+                               if pm and det in pm.get(split, {})):
                 d = pm[split][det]
                 rows.append([s, flow, split, det, fmt(d["centre_error_px"]["mean"], 3),
                              fmt(d["radius_error_px"]["mean"], 3),
@@ -104,8 +104,9 @@ def proposal_table(params: dict, res, published: dict) -> list[str]:
                              fmt(d["velocity_l1"]["flow"]["mean"], 3), fmt(d["velocity_l1"]["flow"]["median"], 3)])
     return ["Proposal quality at t+q over the matched proposals (pixels; velocity in pixels per frame, L1 against "
             "the true instantaneous velocity): our velocity estimator and the thesis's flow-at-centre one, for each "
-            "detector; the thesis's detector and flow velocity in the splits whose backward flows the flow stage "
-            f"stores ({', '.join(params['flow']['backward_splits'])}; Table 5.1 scores its detections on test).", "",
+            "detector, on the val split (the proposals stage runs where flows are stored: train and val); the "
+            "thesis's detector and flow velocity in the splits whose backward flows the flow stage stores "
+            f"({', '.join(params['flow']['backward_splits'])}). Table 5.1 scores the detections on test.", "",
             table(["setting", "flow", "split", "detector", "centre err", "radius err", "v ours mean", "v ours median",
                    "v flow mean", "v flow median"], rows), ""]
 
@@ -210,6 +211,54 @@ def reference_table(params: dict, res, published: dict) -> list[str]:
             table(["setting", "start state", *(f"pos {k}" for k in STEPS)], rows), ""]
 
 
+def tail_table(params: dict, res, published: dict) -> list[str]:
+    """The last step's position error: the mean and SD (Tables 5.4, 5.5) beside the median and the 90th percentile."""
+    k, rows = STEPS[-1], []
+    for s in params["grid"]["settings"]:
+        for flow in params["grid"]["flows"]:
+            for e in ESTIMATORS:
+                m = (res.eval(s, flow, estimator=e) or {}).get("position_error", {}).get(k)
+                if m and "median" in m:
+                    rows.append([s, flow, e, *(fmt(m[key], 2) for key in ("mean", "sd", "median", "p90"))])
+            pub = published["errors"].get(s, {}).get(flow)
+            if pub:
+                rows.append([s, flow, "published", fmt(pub["position"][-1], 2), fmt(pub["position_sd"][-1], 2), "—", "—"])
+    return [f"The tail of the position error at step {k} (pixels, over matched spheres): where the SD is larger "
+            "than the mean, a few windows fail badly and the median says more of the typical window.", "",
+            table(["setting", "flow", "estimator", "mean", "SD", "median", "90th percentile"], rows), ""]
+
+
+CONDITION_NAMES = {"start": "window start (frames)", "slipping": "slips at t+q", "collision_buffer": "collides in the buffer",
+                   "collision_horizon": "collides in the horizon"}
+
+
+def breakdown_table(params: dict, res, published: dict) -> list[str]:
+    """Where the error at the last step comes from: ours and the true linear state with the rolling spin, by what
+    each sphere's true motion does (pipeline.evaluation.conditions)."""
+    f0, rows = params["grid"]["flows"][0], []
+    for s in params["grid"]["settings"]:
+        by = (res.eval(s, f0) or {}).get("position_error_by")
+        if not by:
+            continue
+        ours, linear = by["estimator"], by["gt_linear_rolling_spin"]
+        for name, label in CONDITION_NAMES.items():
+            for value, d in ours.get(name, {}).items():
+                ref = linear.get(name, {}).get(value)
+                rows.append([s, label, value, d["n"], *(fmt(d[key], 2) for key in ("mean", "median", "p90")),
+                             *((fmt(ref[key], 2) for key in ("mean", "median")) if ref else ("—", "—"))])
+    if not rows:
+        return []
+    step = next(m["position_error_by"]["step"] for s in params["grid"]["settings"] if (m := res.eval(s, f0)))
+    return [f"## Where the error at step {step} comes from", "",
+            f"Position error at step {step} ({f0}, test split, pixels) by what each matched sphere's true motion does: "
+            "the window's start (frame t; spheres start without spin and slide), whether it slips at t+q (the contact "
+            "point moves faster than 0.05 m/s: the rolling spin every estimator assumes is wrong), and whether it "
+            "collides (its velocity changes by more than 0.3 m/s in a frame) inside the buffer or the horizon. "
+            "Beside ours, the true linear state with the rolling spin (what the rolling assumption alone costs).", "",
+            table(["setting", "condition", "value", "spheres", "ours mean", "ours median", "ours p90",
+                   "true linear state mean", "true linear state median"], rows), ""]
+
+
 def ablation_table(params: dict, res, published: dict) -> list[str]:
     """Table 5.6."""
     ab, var = params["grid"]["ablation"], params["grid"]["variants"]
@@ -233,17 +282,17 @@ def ablation_table(params: dict, res, published: dict) -> list[str]:
 
 
 def flow_table(params: dict, res, published: dict) -> list[str]:
-    rows = per_cell(params, res.flow, lambda s, flow, m: [s, flow, *(fmt(m["flow_epe"][split][k], 3)
-                                                                     for split in SCORED_SPLITS for k in ("mask", "frame")),
+    rows = per_cell(params, res.flow, lambda s, flow, m: [s, flow, *(fmt(m["flow_epe"]["val"][k], 3)
+                                                                     for k in ("mask", "frame")),
                                                            f"{m['ms_per_pair']:.1f}", f"{m['npz_kb_per_sim']:.0f}"])
     return ["## Optical flow end-point error", "",
-            "Val and test splits, against ground-truth flow (a sphere's pixels move with its projected centre; "
-            "background 0), forward and backward pairs of the buffer windows. Farnebäck runs on frames resized by "
-            f"{params['flow']['farneback']['scale']}, SpyNet by {params['flow']['spynet']['scale']} (the thesis: full "
-            "size).", "",
-            table(["setting", "flow", *(f"{split} EPE {where} (px)" for split in SCORED_SPLITS
-                                          for where in ("in masks", "over frame")), "ms per pair", "npz kB per sim"],
-                  rows), ""]
+            "Val split (the flow stage stores the flows of train and val, which later stages read; the evaluate "
+            "stage computes its own from the test frames), against ground-truth flow (a sphere's pixels move with "
+            "its projected centre; background 0), forward and backward pairs of the buffer windows. Farnebäck runs "
+            f"on frames resized by {params['flow']['farneback']['scale']}, SpyNet by "
+            f"{params['flow']['spynet']['scale']} (the thesis: full size).", "",
+            table(["setting", "flow", "val EPE in masks (px)", "val EPE over frame (px)", "ms per pair",
+                   "npz kB per sim"], rows), ""]
 
 
 def choices_section(params: dict, res, published: dict) -> list[str]:
@@ -367,7 +416,8 @@ def validation_table(params: dict, res, published: dict) -> list[str]:
 
 
 TABLES = (header, choices_section, detection_table, proposal_table, reconstruction_table, time_label_table,
-          time_breakdown_table, error_table, millimetre_table, reference_table, difference_table, validation_table,
+          time_breakdown_table, error_table, tail_table, millimetre_table, reference_table, breakdown_table,
+          difference_table, validation_table,
           ablation_table, flow_table)
 
 
@@ -378,7 +428,8 @@ def markdown(params: dict, res, published: dict) -> str:
 
 def figures_section(params: dict, flow: str) -> list[str]:
     return ["", "## Figures", "",
-            "Position and velocity error against the future step, ± SD over spheres (Figs 5.1, 5.2):", "",
+            "Position and velocity error against the future step over spheres (Figs 5.1, 5.2): the median (thick), "
+            "the band from the 10th to the 90th percentile, and the mean (thin):", "",
             "![position error](figures/position_error.png)", "", "![velocity error](figures/velocity_error.png)", "",
             f"Actual and predicted frames at t+q+{', '.join(STEPS)} for a fresh 7-sphere test scene per "
             f"setting, our estimator with {flow} flow (Fig 5.3):", "", "![qualitative](figures/qualitative.png)", "",
@@ -478,7 +529,8 @@ def worse_than_thesis(params: dict, res, thesis: dict) -> list[str]:
 
 
 def error_figure(params: dict, res, key: str, ylabel: str, path: Path) -> None:
-    """Figs 5.1 / 5.2: error vs future step, SD bars, one panel per setting, a line per flow and estimator."""
+    """Figs 5.1 / 5.2: error vs future step, one panel per setting, per flow and estimator the median with its
+    10-90% band and the mean as a thin line (mean ± SD bars would run below zero: the errors have a heavy tail)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -492,8 +544,12 @@ def error_figure(params: dict, res, key: str, ylabel: str, path: Path) -> None:
                 if not rows:
                     continue
                 step = [r["step"] for r in rows]
-                ax.errorbar(step, [r[f"{key}_error"] for r in rows], yerr=[r[f"{key}_sd"] for r in rows],
-                            capsize=2, elinewidth=0.6, linestyle="-" if e == "ours" else "--", label=f"{flow} {e}")
+                style = "-" if e == "ours" else "--"
+                line, = ax.plot(step, [r[f"{key}_median"] for r in rows], style, label=f"{flow} {e} median")
+                ax.fill_between(step, [r[f"{key}_p10"] for r in rows], [r[f"{key}_p90"] for r in rows],
+                                color=line.get_color(), alpha=0.15, linewidth=0)
+                ax.plot(step, [r[f"{key}_error"] for r in rows], style, color=line.get_color(), linewidth=0.7,
+                        alpha=0.7)
         ax.set_title(s)
         ax.set_xlabel("future step")
         ax.grid(alpha=0.3)

@@ -18,6 +18,9 @@ from pipeline.physics import Ball
 SETTINGS = ("mass", "friction", "material", "mass_friction")
 SPLITS = ("train", "val", "test")
 SCORED_SPLITS = ("val", "test")  # val chooses every tuned constant, test reports
+# The splits whose flows the flow stage stores: what a later stage reads (train: the CNN's inputs; val: its val
+# accuracy and the thesis's proposals). evaluate computes every flow from the raw frames, so test stores none.
+FLOW_SPLITS = ("train", "val")
 
 # Random sequential placement jams at ~0.547 of the area; stay well below it.
 MAX_COVERAGE = 0.45

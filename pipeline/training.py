@@ -50,7 +50,7 @@ def train_classifier(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarra
     gen = torch.Generator().manual_seed(seed)
     model = build_model(x.shape[1], num_labels)
     opt = torch.optim.SGD(model.parameters(), lr=float(tr["lr"]), momentum=float(tr["momentum"]),
-                          weight_decay=float(tr["weight_decay"]))
+                          weight_decay=float(tr["weight_decay"]), foreach=True)  # one kernel per step: the same bits
     epochs, iters, batch = int(tr["epochs"]), int(tr["iterations"]), int(tr["batch_size"])
     total = epochs * iters
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: (1 - it / total) ** float(tr["poly_power"]))

@@ -37,6 +37,13 @@ def parallel_map(fn: Callable, jobs: list[tuple], parallel: dict, desc: str, pro
                     disable=not progress)
 
 
+def worker_threads(params: Params) -> int:
+    """torch's threads in each of `parallel.n_jobs` workers: `cpu.threads` shared between them. Inference
+    sums no reduction across threads, so its bits do not depend on this (tests/test_dvc_pipeline.py); two
+    evaluate workers of two threads each on two cores took 61 s where workers of one took 54."""
+    return max(1, int(params["cpu"]["threads"]) // int(params["parallel"]["n_jobs"]))
+
+
 def fail_in_one_line(main: Callable[[], None]) -> None:
     """Run main; a PipelineError becomes `error: <message>` on stderr and exit status 1."""
     try:

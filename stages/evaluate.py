@@ -28,7 +28,7 @@ from pipeline.scene import SCORED_SPLITS, check_setting
 from pipeline.spynet import load_checkpoint as load_spynet
 from pipeline.windows import window_starts
 from stages import paths
-from stages.common import parallel_map, stage_args
+from stages.common import parallel_map, stage_args, worker_threads
 
 _DEANIMATORS: dict = {}  # per process: a worker scores many simulations with the same networks
 
@@ -37,7 +37,6 @@ def deanimators(params: dict, setting: str, flow: str, input_name: str, info: di
     """Both estimators' de-animators for a simulation's camera, built once per process."""
     key = (setting, flow, input_name, json.dumps(info["camera"], sort_keys=True), int(info["fps"]))
     if key not in _DEANIMATORS:
-        inference_threads(int(params["cpu"]["threads"]))
         cnn, meta = load_checkpoint(paths.model(setting, flow, input_name), setting, input_name)
         spynet = load_spynet(paths.SPYNET) if flow == "spynet" else None
         camera = Camera.from_json(info["camera"])
@@ -59,6 +58,7 @@ def sim_windows(params: dict, setting: str, split: str, sim_dir: Path):
 
 def sim_scores(sim_dir: Path, params: dict, setting: str, flow: str, input_name: str, split: str) -> dict[str, Score]:
     """{estimator: Score} over one simulation's windows (a worker's job)."""
+    inference_threads(worker_threads(params))
     q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
     sim, frames, starts = sim_windows(params, setting, split, sim_dir)
     dean = deanimators(params, setting, flow, input_name, load_info(sim_dir))
@@ -97,6 +97,7 @@ def evaluate_split(params: dict, setting: str, flow: str, input_name: str, split
 def time_split(params: dict, setting: str, flow: str, input_name: str, split: str) -> dict:
     """The timed pass: the first `evaluate.timed_windows` windows of the split, in simulation order."""
     count, q, future = int(params["evaluate"]["timed_windows"]), int(params["buffer"]["q"]), int(params["buffer"]["future"])
+    inference_threads(int(params["cpu"]["threads"]))  # this process alone: every thread (cpu.threads)
     buffers, dean = [], None
     for sim_dir in sim_dirs(paths.sims(setting, split)):
         _, frames, starts = sim_windows(params, setting, split, sim_dir)
@@ -118,7 +119,8 @@ def steps_csv(rows: list[dict]) -> str:
 
 HEADLINE = {"label_accuracy": ("label_accuracy",), "detection_f1": ("detection", "f1"),
             "detection_miou": ("detection", "miou"), "position_1": ("position_error", "1", "mean"),
-            "position_20": ("position_error", "20", "mean"), "velocity_1": ("velocity_error", "1", "mean"),
+            "position_20": ("position_error", "20", "mean"), "position_20_median": ("position_error", "20", "median"),
+            "velocity_1": ("velocity_error", "1", "mean"),
             "recon_mse": ("recon_mse",)}
 
 
@@ -143,7 +145,6 @@ def main(argv: list[str]) -> None:
     inference_dtype(params["evaluate"]["precision"])  # before any work: bfloat16 where it cannot run
     check_setting(args.setting)
     check(params)
-    inference_threads(int(params["cpu"]["threads"]))
     _, meta = load_checkpoint(paths.model(args.setting, args.flow, args.input), args.setting, args.input)
     if meta["flow"] != args.flow:
         raise DataError(f"{paths.model(args.setting, args.flow, args.input)}: checkpoint is for flow "
@@ -156,7 +157,8 @@ def main(argv: list[str]) -> None:
     heads = {}
     for split in SCORED_SPLITS:
         scores, compare, mm_per_px = evaluate_split(params, *cell, split)
-        metrics = {est: {**score.metrics(mm_per_px), "flow_epe": flow_epe[split]} for est, score in scores.items()}
+        epe = {"flow_epe": flow_epe[split]} if split in flow_epe else {}  # where the flow stage stores flows (val)
+        metrics = {est: {**score.metrics(mm_per_px), **epe} for est, score in scores.items()}
         if split == "test":
             times = time_split(params, *cell, split)
             compare["inference_s"] = {**{est: {"value": times[est]["mean"], "ci": times[est]["ci"]}

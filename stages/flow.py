@@ -1,4 +1,5 @@
-"""DVC stage `flow@<setting>-<method>`: data/flow/<setting>/<method>/<split>/sim-NNNNN.npz + EPE metrics.
+"""DVC stage `flow@<setting>-<method>`: data/flow/<setting>/<method>/<split>/sim-NNNNN.npz for the splits a later
+stage reads (FLOW_SPLITS: train, val) + their EPE metrics.
 
 Every simulation's windows get their flows on a joblib worker, which saves its own npz: the workers
 compress in parallel and send back numbers, not flows. SpyNet runs on one torch thread a worker: on
@@ -19,7 +20,7 @@ from pipeline.config import positive
 from pipeline.dataset import load_info, load_simulation, sim_dirs
 from pipeline.errors import ConfigError, DataError
 from pipeline.flow import FLOW_METHODS, endpoint_errors, farneback, gray, ground_truth_flow, save_flow, spynet_flows
-from pipeline.scene import SCORED_SPLITS, SPLITS, check_setting
+from pipeline.scene import FLOW_SPLITS, SCORED_SPLITS, check_setting
 from pipeline.spynet import load_checkpoint
 from pipeline.windows import buffer_pairs, window_starts
 from stages import paths
@@ -84,11 +85,11 @@ def sim_flow_file(sim_dir: Path, path: Path, setting: str, split: str, params: d
 
 def flow_setting(params: dict, setting: str, method: str, sims_root: Path, out: Path, model=None,
                  progress: bool = True) -> dict:
-    """All splits of one setting with one method into `out`, published whole; returns the metrics: the EPE of
-    each scored split, the cost over all."""
-    totals, sizes, pairs_done, seconds = {split: np.zeros(4) for split in SPLITS}, [], 0, 0.0
+    """The stored splits (FLOW_SPLITS) of one setting with one method into `out`, published whole; returns the
+    metrics: the EPE of each scored split stored (val), the cost over all."""
+    totals, sizes, pairs_done, seconds = {split: np.zeros(4) for split in FLOW_SPLITS}, [], 0, 0.0
     with atomic_dir(out) as tmp:
-        for split in SPLITS:
+        for split in FLOW_SPLITS:
             dirs = sim_dirs(Path(sims_root) / split)
             if not dirs:
                 raise DataError(f"{Path(sims_root) / split}: no simulations in split {split}")
@@ -111,9 +112,9 @@ def check(params: dict, method: str) -> None:
     if method not in FLOW_METHODS:
         raise ConfigError(f"grid.flows: unknown flow method {method!r}; expected one of {', '.join(FLOW_METHODS)}")
     splits = params["flow"]["backward_splits"]
-    if not isinstance(splits, list) or "val" not in splits or not set(splits) <= set(SPLITS):
-        raise ConfigError(f"flow.backward_splits: a list of splits that includes val (the thesis's proposals are "
-                          f"scored there), got {splits!r}")
+    if not isinstance(splits, list) or "val" not in splits or not set(splits) <= set(FLOW_SPLITS):
+        raise ConfigError(f"flow.backward_splits: a list of the stored splits ({', '.join(FLOW_SPLITS)}) that "
+                          f"includes val (the thesis's proposals are scored there), got {splits!r}")
     scale = positive(params, f"flow.{method}.scale")
     if scale > 1:
         raise ConfigError(f"flow.{method}.scale: frames are resized down, so it must lie in (0, 1], got {scale}")

@@ -1,4 +1,5 @@
-"""DVC stage `proposals@<setting>-<flow>`: data/proposals/<setting>/<flow>/<split>.parquet + metrics.
+"""DVC stage `proposals@<setting>-<flow>`: data/proposals/<setting>/<flow>/<split>.parquet + metrics, for the
+splits with stored flows (FLOW_SPLITS: the CNN trains on train and is validated on val; evaluate detects its own).
 
 Rows: one per proposal per buffer frame, both detectors (ours only in a split without backward
 flows: the thesis's backtracking reads them); the schema is PROPOSAL_COLUMNS (and the README).
@@ -19,7 +20,7 @@ from pipeline.flow import FlowFile
 from pipeline.metrics import DetectionTally, circle_iou, match, mean_l1
 from pipeline.motion import Replay
 from pipeline.proposals import DETECTORS, window_proposals
-from pipeline.scene import SCORED_SPLITS, SPLITS, check_setting, label_table
+from pipeline.scene import FLOW_SPLITS, SCORED_SPLITS, check_setting, label_table
 from stages import paths
 from stages.common import parallel_map, stage_args
 
@@ -130,7 +131,7 @@ def main(argv: list[str]) -> None:
     q = int(params["buffer"]["q"])
     metrics = {}
     with atomic_dir(paths.proposals(args.setting, args.flow)) as tmp:
-        for split in SPLITS:
+        for split in FLOW_SPLITS:
             table, records = proposals_split(paths.sims(args.setting, split), paths.flows(args.setting, args.flow, split),
                                              q, params)
             table.to_parquet(tmp / f"{split}.parquet", index=False)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from dvclive import Live
+from tqdm import tqdm
 
 from pipeline.cnn import save_checkpoint
 from pipeline.cnn_inputs import flow_channels, parse_input, proposal_input
@@ -18,7 +19,7 @@ from pipeline.flow import FlowFile
 from pipeline.scene import check_setting, label_table
 from pipeline.training import evaluate_accuracy, train_classifier
 from stages import paths
-from stages.common import parallel_map, stage_args
+from stages.common import stage_args
 
 
 def read_proposals(path: Path, detector: str) -> pd.DataFrame:
@@ -62,7 +63,9 @@ def build_dataset(setting: str, flow: str, split: str, params: dict, kind: str, 
     jobs = [(sims / f"sim-{s:05d}", flows / f"sim-{s:05d}.npz", g, q, kind, int(tr["crop"]), int(tr["size"]))
             for s, g in table.groupby("sim", sort=True)]
     xs, ys = [], []
-    for x, y in parallel_map(sim_inputs, jobs, params["parallel"], f"inputs {split}", progress):
+    # In this process: the inputs of a simulation take ~30 ms, less than a worker takes to start.
+    for job in tqdm(jobs, desc=f"inputs {split}", unit="sim", disable=not progress):
+        x, y = sim_inputs(*job)
         xs += x
         ys += y
     return np.stack(xs).astype(np.float32), np.asarray(ys, dtype=np.int64)

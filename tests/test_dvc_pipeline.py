@@ -43,30 +43,31 @@ def test_generate_outputs(repo):
 def test_flow_proposals_models_metrics(repo):
     for setting in SMOKE["grid"]["settings"]:
         for flow in SMOKE["grid"]["flows"]:
-            npz = load_flow(repo / "data" / "flow" / setting / flow / "test" / "sim-00000.npz")
+            npz = load_flow(repo / "data" / "flow" / setting / flow / "val" / "sim-00000.npz")
             assert npz["forward"].dtype == np.float16 and npz["forward"].shape[1:] == (128, 128, 2)
             epe = json.loads((repo / "metrics" / "flow" / setting / f"{flow}.json").read_text())["flow_epe"]
-            assert set(epe) == {"val", "test"} and all(set(e) == {"mask", "frame"} for e in epe.values())
+            assert set(epe) == {"val"} and set(epe["val"]) == {"mask", "frame"}
             pm = json.loads((repo / "metrics" / "proposals" / setting / f"{flow}.json").read_text())
-            assert set(pm) == {"val", "test"} and set(pm["val"]) == {"ours", "thesis"} and set(pm["test"]) == {"ours"}
+            assert set(pm) == {"val"} and set(pm["val"]) == {"ours", "thesis"}
             table = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "val.parquet")
             assert list(table.columns) == list(PROPOSAL_COLUMNS) and set(table["detector"]) == {"ours", "thesis"}
-            # train and test hold no backward flows (flow.backward_splits), so only our detector's proposals
-            for split in ("train", "test"):
-                other = pd.read_parquet(repo / "data" / "proposals" / setting / flow / f"{split}.parquet")
-                assert set(other["detector"]) == {"ours"} and other["vx_flow"].isna().all()
-                npz = load_flow(repo / "data" / "flow" / setting / flow / split / "sim-00000.npz")
-                assert npz["backward"].shape[0] == 0
+            # train holds no backward flows (flow.backward_splits), so only our detector's proposals
+            other = pd.read_parquet(repo / "data" / "proposals" / setting / flow / "train.parquet")
+            assert set(other["detector"]) == {"ours"} and other["vx_flow"].isna().all()
+            assert load_flow(repo / "data" / "flow" / setting / flow / "train" / "sim-00000.npz")["backward"].shape[0] == 0
+            # the evaluate stage computes its own flows from the test frames: the flow stage stores none
+            assert not (repo / "data" / "flow" / setting / flow / "test").exists()
+            assert not (repo / "data" / "proposals" / setting / flow / "test.parquet").exists()
             assert (repo / "models" / setting / flow / "buffer_flow" / "model.pt").is_file()
             cell = repo / "metrics" / setting / flow / "buffer_flow"
             for estimator in ("ours", "thesis"):
                 m = json.loads((cell / f"{estimator}.json").read_text())
                 assert set(m) >= {"detection", "label_accuracy", "label_accuracy_cnn", "recon_mse", "position_error",
-                                  "velocity_error", "inference_s", "flow_epe", "reference"}
+                                  "velocity_error", "inference_s", "reference"}
                 assert set(m["position_error"]) == {"1", "5", "10", "20"}
                 assert set(m["inference_s"]["breakdown"]) == {"flow", "detection", "cnn", "physics"}
                 val = json.loads((cell / "val" / f"{estimator}.json").read_text())
-                assert "inference_s" not in val and val["windows"] == SMOKE["generate"]["sims"]["val"] * SMOKE["flow"]["windows"]["val"]
+                assert "inference_s" not in val and val["flow_epe"] == epe["val"] and val["windows"] == SMOKE["generate"]["sims"]["val"] * SMOKE["flow"]["windows"]["val"]
             for split_dir in (cell, cell / "val"):  # the paired bootstrap: both estimators, their difference
                 diff = json.loads((split_dir / "compare.json").read_text())["position.20"]["ours_minus_thesis"]
                 assert diff["ci"][0] <= diff["ci"][1] and diff["verdict"] in ("better", "worse", "no difference measured")

@@ -7,8 +7,9 @@ import torch
 from pipeline.camera import Camera
 from pipeline.cnn import build_model, load_checkpoint, save_checkpoint
 from pipeline.cnn_inputs import flow_boxes, proposal_input
-from pipeline.deanimate import Deanimator, start_flows
+from pipeline.deanimate import Deanimator, renderer_calibration, start_flows
 from pipeline.errors import DataError
+from pipeline.evaluation import conditions
 from pipeline.generate import simulate
 from pipeline.physics import Ball, World
 from pipeline.scene import label_table
@@ -42,6 +43,35 @@ def test_rollout_from_the_true_state_reproduces_the_trajectory(sims):
     errors = np.concatenate(errors)  # (spheres, 20)
     assert errors.mean() <= 0.01, errors.mean()
     assert np.median(errors[:, -1]) < 1e-6  # most rollouts are exact; contacts that persist drift slightly
+
+
+def test_conditions_tell_the_slide_from_the_roll_and_find_the_collisions(sims):
+    """Spheres start without spin: at the first window a fast one still slides, by the last it rolls unless it has
+    just collided; a wall's bounce (the velocity reversed in one frame) is a collision where it happens."""
+    params, runs = sims
+    q, future, seen = 3, 20, {"slide": 0, "roll": 0, "bounce": 0}
+    for info, states, _, _ in runs:
+        radii = np.array([info[str(i)]["radius"] for i in range(info["num_balls"])])
+        speed = np.linalg.norm(states[:, :, 7:9], axis=-1)
+        first = conditions(states, radii, 0, q, future)
+        fast = speed[:, q] > 1.5  # from a standing spin, still sliding 0.1 s later (slip = v - 2.5 mu g t > 0.27 m/s)
+        assert first["slipping"][fast & ~first["collision_buffer"]].all()
+        seen["slide"] += int(fast.sum())
+        t = info["num_frames"] - 1 - q - future
+        last = conditions(states, radii, t, q, future)
+        calm = (np.linalg.norm(np.diff(states[:, :t + q + 1, 7:9], axis=1), axis=-1) <= 0.3).all(axis=1)  # never struck
+        assert not last["slipping"][calm].any()  # 1.4 s of lateral friction: rolled long before
+        seen["roll"] += int(calm.sum())
+        flips = np.argwhere((np.sign(states[:, 1:, 7:9]) != np.sign(states[:, :-1, 7:9])).any(-1)
+                            & (np.linalg.norm(np.diff(states[:, :, 7:9], axis=1), axis=-1) > 0.5))
+        for ball, k in flips:  # a bounce between frames k and k + 1
+            if 1 <= k - 1 <= info["num_frames"] - 1 - q - future:
+                assert conditions(states, radii, k - 1, q, future)["collision_buffer"][ball]  # inside t+1 .. t+q
+            if k - q >= 0 and k - q + q + future < info["num_frames"]:
+                assert conditions(states, radii, k - q, q, future)["collision_horizon"][ball]
+                seen["bounce"] += 1
+        assert (first["start"] == 0).all() and (last["start"] == t // 10 * 10).all()
+    assert min(seen.values()) > 0, seen  # the scenes hold every case
 
 
 def checkpoint(tmp_path, setting="mass", kind="buffer_flow"):
@@ -106,6 +136,33 @@ def test_deanimation_of_rendered_frames(sims, tmp_path, estimator):
     assert len(errors) >= 2 and max(errors) < (3.0 if estimator == "ours" else 10.0), errors
     recon = d.render(pred, [0])[0]
     assert recon.shape == frames[13].shape
+
+
+def test_ours_recovers_the_spheres_own_radius_and_colour(sims, tmp_path):
+    """The renderer draws a sphere ~0.4% small and shaded to ~0.8 of its colour; with `evaluate.calibrate` ours
+    divides both out: on rendered val frames the radius is no longer biased and the colour is within 0.01."""
+    params, runs = sims
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    ratio, shading = renderer_calibration(Camera.from_json(runs[0][0]["camera"]), params["world"], 30,
+                                          int(params["camera"]["sphere_segments"]))
+    assert 0.99 < ratio < 0.999 and np.all((0.7 < shading) & (shading < 0.9)), (ratio, shading)
+    errors = {False: [], True: []}
+    for calibrate in errors:
+        p = {**params, "evaluate": {**params["evaluate"], "calibrate": calibrate}}
+        for info, states, frames, _ in runs:
+            cam = Camera.from_json(info["camera"])
+            d = Deanimator(model, meta, p, cam, info["fps"], "farneback", "ours")
+            pred = d.predict([frames[11], frames[12], frames[13]], 1)
+            true = cam.project(states[:, 13, :3])
+            for k, ball in enumerate(pred.balls):
+                g = int(np.argmin(np.hypot(*(true - pred.circles[-1, k, :2]).T)))
+                truth = Ball.from_json(info[str(g)])
+                r_px = float(cam.sphere_radius_px(truth.radius, states[g, 13, 2]))
+                errors[calibrate].append([pred.circles[-1, k, 2] - r_px, *(np.array(ball.color) - truth.color)])
+    before, after = np.array(errors[False]), np.array(errors[True])
+    assert before[:, 0].mean() < -0.05 and np.all(before[:, 1:] < -0.03)  # as seen: small and dark
+    assert abs(after[:, 0].mean()) < 0.02 and np.abs(after[:, 0]).mean() < np.abs(before[:, 0]).mean(), after[:, 0]
+    assert np.abs(after[:, 1:]).max() < 0.01, after[:, 1:]
 
 
 def test_our_labels_weigh_the_cnn_by_the_motion_and_the_size_in_mass_friction():

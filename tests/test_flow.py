@@ -116,6 +116,7 @@ def test_flow_files_are_the_same_for_any_worker_count(params, tmp_path):
     """Workers compute and save whole simulations, SpyNet on one thread each: the same bytes for any n_jobs."""
     import torch
 
+    from pipeline.scene import FLOW_SPLITS
     from stages.flow import flow_setting
     from stages.generate import generate_setting
 
@@ -135,6 +136,6 @@ def test_flow_files_are_the_same_for_any_worker_count(params, tmp_path):
                 del metrics["ms_per_pair"]
                 runs.append((metrics, {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*.npz"))}))
             assert runs[0] == runs[1]
-            assert len(runs[0][1]) == sum(params["generate"]["sims"].values())
+            assert len(runs[0][1]) == sum(params["generate"]["sims"][split] for split in FLOW_SPLITS)
     finally:
         torch.set_num_threads(threads)

@@ -21,6 +21,7 @@ from pipeline.metrics import (
     mean_l1,
     mean_sd,
     recon_mse,
+    spread,
 )
 
 PI = math.pi
@@ -327,6 +328,14 @@ def test_recon_mse_bad_input():
         recon_mse(np.zeros((2, 2, 3)), np.full((2, 2, 3), 255.0))
     with pytest.raises(ValueError, match="dtype"):
         recon_mse(np.zeros((2, 2, 3), np.int64), np.zeros((2, 2, 3), np.int64))
+
+
+def test_spread_adds_the_median_and_the_tail():
+    s = spread(list(range(1, 11)) + [1000.0])  # one window that fails badly
+    assert s["median"] == 6.0 and s["p10"] == 2.0 and s["p90"] == 10.0
+    assert s["mean"] == pytest.approx(1055 / 11) and s["sd"] > s["mean"]  # the mean and the SD follow the outlier
+    with pytest.raises(ValueError, match="no values"):
+        spread([])
 
 
 def test_mean_sd():
