@@ -137,7 +137,7 @@ evaluate:
   precision: float32
   timed_windows: 24
   bootstrap: 2000
-  calibrate: false
+  calibrate: true
 cpu:
   isa: avx2
   threads: 2

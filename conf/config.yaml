@@ -91,7 +91,8 @@ evaluate:
   precision: float32    # the CNN and SpyNet at test time; bfloat16 (faster, needs cpu.isa: native and AVX512-BF16 or AMX)
   timed_windows: 24     # test windows timed apart, on an otherwise idle machine (the scoring runs in parallel)
   bootstrap: 2000       # resamples of whole simulations for every 95% interval
-  calibrate: false      # ours: divide out what the renderer does to a sphere's radius and colour (pipeline/deanimate.py)
+  calibrate: true       # ours: divide out what the renderer does to a sphere's radius and colour (pipeline/deanimate.py;
+                        # on val: reconstruction MSE 0.0013-0.0014 -> 0.0003-0.0004, experiments/choices.json)
 
 # The arithmetic of every stage (pipeline/cpu.py): which instruction set numpy, OpenCV, OpenBLAS, MKL and
 # torch may use, and torch's threads. avx2: the same bits on any x86-64 CPU with AVX2; native: this CPU's.

@@ -207,7 +207,40 @@ def appearance_and_motion(params: dict, settings) -> dict:
     return out
 
 
+def calibration(params: dict, settings) -> dict:
+    """Ours on the val windows (farneback) with and without `evaluate.calibrate`: reconstruction MSE, detection
+    mIoU and the step-20 position error, each setting."""
+    from stages.evaluate import evaluate_split
+
+    out = {}
+    for setting in settings:
+        out[setting] = {}
+        for on in (False, True):
+            p = copy.deepcopy(params)
+            p["evaluate"]["calibrate"] = on
+            scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            m = scores["ours"].metrics(mm)
+            out[setting][str(on).lower()] = {"recon_mse": m["recon_mse"], "miou": m["detection"]["miou"],
+                                             "position_20": m["position_error"]["20"]["mean"],
+                                             "position_20_median": m["position_error"]["20"]["median"]}
+    return out
+
+
+def commit() -> str:
+    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+
+
 def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=["calibrate"], help="measure this one choice again, keep the rest")
+    if parser.parse_args().only:  # one key of the committed file, with the commit it was measured at
+        result = json.loads(OUT.read_text())
+        result["calibrate"] = {"commit": commit(), "settings": calibration(PARAMS, PARAMS["grid"]["settings"])}
+        write_text(OUT, json.dumps(result, indent=2) + "\n")
+        print(f"wrote {OUT}")
+        return
     params = PARAMS
     settings = params["grid"]["settings"]
     weak = [s for s in ("friction", "mass_friction") if s in settings]
@@ -217,7 +250,7 @@ def main() -> None:
     curve[f"size {int(params['train']['crop'])} (no resize)"] = {"size": int(params["train"]["crop"])}
     curve["full frame"] = {"crop": 0}  # the input buffer_flow-fullframe: the whole frame resized, no crop
     result = {
-        "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
+        "commit": commit(),
         "split": SPLIT,
         "farneback_scale": farneback_scales(params, settings, (0.25, 1.0)),  # 0.5: the flow stage's own val EPE
         "evidence": appearance_and_motion(params, settings),
@@ -230,6 +263,7 @@ def main() -> None:
             "as configured": {},
             f"scale {2 * float(params['flow']['spynet']['scale'])}": {"scale": 2 * float(params["flow"]["spynet"]["scale"])},
             "iterations x2": {"iterations": [2 * int(i) for i in params["flow"]["spynet"]["train"]["iterations"]]}}),
+        "calibrate": {"commit": commit(), "settings": calibration(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

@@ -94,7 +94,7 @@ def start_flows(frames: list[np.ndarray], method: str, flow_params: dict, model=
 
 
 CALIBRATION_GREY = 0.5     # the albedo of the calibration spheres: mid-range, so no channel clips
-CALIBRATION_POSES = 16     # orientations drawn (a rolling sphere's silhouette depends on how its mesh is turned)
+CALIBRATION_POSES = 64     # orientations and pixel phases drawn: the silhouette depends on both (+-0.03 px)
 
 
 def renderer_calibration(camera: Camera, world: dict, fps: int, segments: int) -> tuple[float, np.ndarray]:
@@ -111,12 +111,14 @@ def renderer_calibration(camera: Camera, world: dict, fps: int, segments: int) -
     xs = (np.arange(len(radii)) - (len(radii) - 1) / 2) * 2.5 * radii.max()
     balls = [Ball(label=0, color=(CALIBRATION_GREY,) * 3, radius=float(r), mass=1.0, rolling_friction=0.0,
                   lateral_friction=0.0, spinning_friction=0.0, restitution=0.0) for r in radii]
-    positions = np.column_stack([xs, np.zeros_like(xs), radii])
-    true = np.column_stack([camera.project(positions), camera.sphere_radius_px(radii)])
-    turns = np.random.default_rng(0).normal(size=(CALIBRATION_POSES, len(radii), 4))
+    rng = np.random.default_rng(0)
+    turns = rng.normal(size=(CALIBRATION_POSES, len(radii), 4))
+    shifts = rng.uniform(-1, 1, size=(CALIBRATION_POSES, len(radii), 2)) / camera.pixels_per_metre  # a pixel's phase
     ratios, colours = [], []
     with World(world, camera, balls, fps, segments) as sim:
-        for turn in turns / np.linalg.norm(turns, axis=-1, keepdims=True):  # uniform random rotations
+        for turn, shift in zip(turns / np.linalg.norm(turns, axis=-1, keepdims=True), shifts):  # random rotations
+            positions = np.column_stack([xs + shift[:, 0], shift[:, 1], radii])
+            true = np.column_stack([camera.project(positions), camera.sphere_radius_px(radii)])
             sim.reset(positions, np.zeros_like(positions), orientations=turn)
             frame = sim.render()[0]
             found = detect(frame)

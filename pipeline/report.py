@@ -344,6 +344,14 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
             rows.append([f"`train.size` {r['size']} against {tr['size']} ({setting})",
                          "CNN alone, val accuracy (farneback)",
                          f"{fmt(r['val_accuracy'], 3)} / {fmt(by_its[int(tr['iterations'])], 3)}"])
+    cal = (ch or {}).get("calibrate", {})
+    if cal:
+        by = cal["settings"]
+        for key, what, digits in (("recon_mse", "reconstruction MSE", 5), ("miou", "detection mIoU", 4),
+                                  ("position_20", "position error at step 20 (px)", 2)):
+            rows.append([f"`evaluate.calibrate` (ours; measured at {cal['commit']})", f"ours' val {what}: off / on",
+                         " / ".join(f"{fmt(by[s]['false'][key], digits)}, {fmt(by[s]['true'][key], digits)}"
+                                    for s in settings if s in by)])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
             rows.append([f"training the CNN on our proposals only ({setting}, {flow})",

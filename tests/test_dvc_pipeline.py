@@ -163,6 +163,8 @@ def test_the_choices_experiment_measures_on_val(repo):
         assert out["split"] == "val" and set(out["farneback_scale"]["1.0"]) == set(settings)
         assert set(out["cnn"]) == set(settings) and set(out["learning_curve"]) == {"friction"}
         assert all(0 <= r["val_accuracy"] <= 1 for runs in out["cnn"].values() for r in runs.values())
+        assert set(out["calibrate"]["settings"]) == set(settings)
+        assert all(set(r) == {"false", "true"} for r in out["calibrate"]["settings"].values())
         assert set(out["spynet"]) >= {"as configured"} and all(r["ms_per_pair"] > 0 for r in out["spynet"].values())
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):
             assert r["spheres"] > 0 and 0 <= r["ours"] <= 1 and 0 <= r["thesis"] <= 1
