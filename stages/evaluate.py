@@ -35,7 +35,8 @@ _DEANIMATORS: dict = {}  # per process: a worker scores many simulations with th
 
 def deanimators(params: dict, setting: str, flow: str, input_name: str, info: dict) -> dict[str, Deanimator]:
     """Both estimators' de-animators for a simulation's camera, built once per process."""
-    key = (setting, flow, input_name, json.dumps(info["camera"], sort_keys=True), int(info["fps"]))
+    key = (setting, flow, input_name, json.dumps(info["camera"], sort_keys=True), int(info["fps"]),
+           json.dumps(params, sort_keys=True))  # a caller may score other params in the same workers
     if key not in _DEANIMATORS:
         cnn, meta = load_checkpoint(paths.model(setting, flow, input_name), setting, input_name)
         spynet = load_spynet(paths.SPYNET) if flow == "spynet" else None
