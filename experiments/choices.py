@@ -26,6 +26,7 @@ from pipeline.atomic import write_text  # noqa: E402
 from pipeline.cnn import load_checkpoint  # noqa: E402
 from pipeline.cnn_inputs import MAIN_INPUT, flow_channels  # noqa: E402
 from pipeline.dataset import load_info, load_simulation, sim_dirs  # noqa: E402
+from pipeline.evaluation import contact_speed  # noqa: E402
 from pipeline.motion import COLLISION  # noqa: E402
 from pipeline.scene import label_table  # noqa: E402
 
@@ -198,10 +199,8 @@ def appearance_and_motion(params: dict, settings) -> dict:
             for t in sorted(set(rows["window"].astype(int))):
                 windows += 1
                 collisions += bool((np.abs(np.diff(speed[:, t + 1:t + q], axis=1)) > COLLISION).any())
-                state = sim.states[:, t + q]
                 radius = np.array([sim.balls[i].radius for i in range(len(sim.balls))])
-                contact = state[:, 7:10] + np.cross(state[:, 10:13], np.column_stack([0 * radius, 0 * radius, -radius]))
-                slipping += (np.linalg.norm(contact[:, :2], axis=1) > 0.02).tolist()
+                slipping += (contact_speed(sim.states[:, t + q], radius) > 0.02).tolist()
         out[setting] = {"chroma_error": {"mean": float(np.mean(chroma_err)), "p95": float(np.percentile(chroma_err, 95))},
                         "slipping_share": float(np.mean(slipping)), "collision_windows_share": collisions / windows}
     return out

@@ -32,15 +32,20 @@ HIGHER_BETTER = ("detection.accuracy", "detection.recall", "detection.precision"
                  "detection.miou", "label_accuracy", "label_accuracy_cnn")
 
 
+def contact_speed(states: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """(n,) the speed of each sphere's contact point with the floor, v + omega x (0, 0, -r), for states (n, 13):
+    zero while it rolls."""
+    v, w = states[:, 7:10], states[:, 10:13]
+    return np.hypot(v[:, 0] - radii * w[:, 1], v[:, 1] + radii * w[:, 0])
+
+
 def conditions(states: np.ndarray, radii: np.ndarray, t: int, q: int, future: int) -> dict[str, np.ndarray]:
     """(n,) per sphere of a simulation's true states (n, T, 13), for the window starting at t: the start's bin;
     whether the sphere slips at t+q (where the rolling spin is wrong); whether it collides inside the buffer
     (frames t+1 .. t+q) or the horizon (t+q .. t+q+future)."""
     last = t + q
-    v, w = states[:, last, 7:10], states[:, last, 10:13]
-    contact = np.hypot(v[:, 0] - radii * w[:, 1], v[:, 1] + radii * w[:, 0])  # v + omega x (0, 0, -r)
     hit = np.linalg.norm(np.diff(states[:, :, 7:9], axis=1), axis=-1) > COLLISION_DV  # (n, T - 1): k -> k + 1
-    return {"start": np.full(len(radii), t // START_BIN * START_BIN), "slipping": contact > SLIP_SPEED,
+    return {"start": np.full(len(radii), t // START_BIN * START_BIN), "slipping": contact_speed(states[:, last], radii) > SLIP_SPEED,
             "collision_buffer": hit[:, t + 1:last].any(axis=1), "collision_horizon": hit[:, last:last + future].any(axis=1)}
 
 

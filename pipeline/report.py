@@ -235,12 +235,12 @@ CONDITION_NAMES = {"start": "window start (frames)", "slipping": "slips at t+q",
 def breakdown_table(params: dict, res, published: dict) -> list[str]:
     """Where the error at the last step comes from: ours and the true linear state with the rolling spin, by what
     each sphere's true motion does (pipeline.evaluation.conditions)."""
-    f0, rows = params["grid"]["flows"][0], []
+    f0, rows, step = params["grid"]["flows"][0], [], None
     for s in params["grid"]["settings"]:
         by = (res.eval(s, f0) or {}).get("position_error_by")
         if not by:
             continue
-        ours, linear = by["estimator"], by["gt_linear_rolling_spin"]
+        step, ours, linear = by["step"], by["estimator"], by["gt_linear_rolling_spin"]
         for name, label in CONDITION_NAMES.items():
             for value, d in ours.get(name, {}).items():
                 ref = linear.get(name, {}).get(value)
@@ -248,7 +248,6 @@ def breakdown_table(params: dict, res, published: dict) -> list[str]:
                              *((fmt(ref[key], 2) for key in ("mean", "median")) if ref else ("—", "—"))])
     if not rows:
         return []
-    step = next(m["position_error_by"]["step"] for s in params["grid"]["settings"] if (m := res.eval(s, f0)))
     return [f"## Where the error at step {step} comes from", "",
             f"Position error at step {step} ({f0}, test split, pixels) by what each matched sphere's true motion does: "
             "the window's start (frame t; spheres start without spin and slide), whether it slips at t+q (the contact "
