@@ -49,6 +49,9 @@ camera:
   width: 256
   height: 256
   distance: 100.0
+  view: null
+  floor: plain
+  walls: hidden
   sphere_segments: 32
 seed: 0
 grid:

@@ -8,6 +8,11 @@ import yaml
 
 from pipeline.errors import ConfigError
 
+# What the renderer draws besides the spheres (conf/camera; pipeline/physics.World): under them, nothing (white)
+# or PyBullet's checker; around them, nothing or grey walls. Here, not in physics: this module loads before numpy.
+FLOORS = ("plain", "checker")
+WALLS = ("hidden", "shown")
+
 PARAMS_FILE = Path("params.yaml")
 
 
@@ -105,8 +110,13 @@ def validate_camera(params: dict) -> None:
     positive(params, "camera.width", int)
     positive(params, "camera.height", int)
     distance = positive(params, "camera.distance")
-    if distance <= 2 * get(params, "world.box_size"):
-        raise ConfigError(f"camera.distance: must exceed twice world.box_size, got {distance}")
+    if distance <= get(params, "world.box_size"):  # the near clip plane sits box_size below the camera
+        raise ConfigError(f"camera.distance: must exceed world.box_size, got {distance}")
+    if get(params, "camera.view") is not None:
+        positive(params, "camera.view")
+    for key, options in (("floor", FLOORS), ("walls", WALLS)):
+        if get(params, f"camera.{key}") not in options:
+            raise ConfigError(f"camera.{key}: expected one of {', '.join(options)}, got {get(params, f'camera.{key}')!r}")
     if positive(params, "camera.sphere_segments", int) < 8:
         raise ConfigError("camera.sphere_segments: must be at least 8")
 

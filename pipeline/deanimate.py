@@ -45,6 +45,7 @@ class Prediction:
     velocity_px: np.ndarray   # (N, 2) at t+q, pixels per frame
     labels: np.ndarray        # (N,) the estimator's labels
     cnn_labels: np.ndarray    # (N,) the CNN's own argmax (the thesis's estimator's labels)
+    probs: np.ndarray         # (N, labels) the estimator's label probabilities (the thesis's: the CNN's)
     balls: list[Ball]         # recovered intrinsics
     states: np.ndarray        # (steps + 1, N, 13) world states from t+q on
     timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics (ours: flow overlaps detection)
@@ -161,22 +162,31 @@ class Deanimator:
         row = self.meta["labels"][int(label)]
         return replace(ball, label=int(label), mass=float(row["mass"]), rolling_friction=float(row["rolling_friction"]))
 
-    def classify(self, frames, forward, circles) -> np.ndarray:
-        """(N, labels) the CNN's probabilities."""
-        if circles.shape[1] == 0:
-            return np.zeros((0, len(self.meta["labels"])))
+    def cnn_inputs(self, frames, forward, circles) -> np.ndarray:
+        """(N, C, size, size) what the CNN reads of each proposal."""
         kind, crop, size = self.meta["kind"], int(self.meta["crop"]), int(self.meta["size"])
-        x = np.stack([proposal_input(frames, forward, circles[:, k], kind, crop, size) for k in range(circles.shape[1])])
+        return np.stack([proposal_input(frames, forward, circles[:, k], kind, crop, size)
+                         for k in range(circles.shape[1])]) if circles.shape[1] else None
+
+    def probabilities(self, x: np.ndarray | None) -> np.ndarray:
+        """(N, labels) the CNN's probabilities of inputs x (None: no proposals)."""
+        if x is None:
+            return np.zeros((0, len(self.meta["labels"])))
         with torch.inference_mode():
             return torch.softmax(self.cnn(torch.from_numpy(x)).double(), 1).numpy()
 
-    def label(self, probs: np.ndarray, circles: np.ndarray, colours: np.ndarray) -> np.ndarray:
-        """The estimator's labels from the CNN's probabilities (N, labels), the buffer circles (q, N, 3) and
-        the colours (N, 3): the thesis's takes the CNN's argmax; ours weighs each label by how well its
-        intrinsics explain the motion, the size and the colour (pipeline.evidence)."""
+    def classify(self, frames, forward, circles) -> np.ndarray:
+        """(N, labels) the CNN's probabilities."""
+        return self.probabilities(self.cnn_inputs(frames, forward, circles))
+
+    def label(self, probs: np.ndarray, circles: np.ndarray, colours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The estimator's labels (N,) and their probabilities (N, labels) from the CNN's probabilities, the
+        buffer circles (q, N, 3) and the colours (N, 3): the thesis's takes the CNN's; ours weighs each label
+        by how well its intrinsics explain the motion, the size and the colour (pipeline.evidence)."""
         if self.replay is None:
-            return probs.argmax(1)
-        return (probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera)).argmax(1)
+            return probs.argmax(1), probs
+        weights = probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera)
+        return weights.argmax(1), weights / np.maximum(weights.sum(1, keepdims=True), 1e-300)
 
     def rollout(self, balls, positions, velocities, spins, steps: int, render_steps=(), orientations=None):
         """World states (steps + 1, N, 13) from the given state, and {step: rendered frame} for render_steps."""
@@ -201,26 +211,60 @@ class Deanimator:
         _, frames = self.rollout(pred.balls, start[:, 0:3], start[:, 7:10], start[:, 10:13], max(steps), steps)
         return frames
 
-    def predict(self, frames: list[np.ndarray], steps: int) -> Prediction:
+    def predict(self, frames: list[np.ndarray], steps: int, known: tuple[list, dict] | None = None) -> Prediction:
         """frames: the q buffer frames (RGB uint8), oldest first.
 
         `elapsed` is the wall time of the whole prediction. Our detector reads no flow, so it runs
         while Farnebäck's flows are computed (SpyNet's run after it, on this thread): for ours
-        `flow` (start to flows ready) then overlaps `detection`.
+        `flow` (start to flows ready) then overlaps `detection`. known (ours): the window's forward flows
+        and {buffer index: our detections} already computed (`pipeline.footage.predict_windows`: windows
+        that overlap share them).
         """
+        start = time.perf_counter()
+        seen = self.perceive(frames, known)
+        began = time.perf_counter()
+        probs = self.probabilities(self.cnn_inputs(frames, seen["forward"], seen["circles"]))  # what the CNN trained on
+        return self.conclude(seen, probs, steps, began, start)
+
+    def predict_many(self, windows: list[tuple[list[np.ndarray], tuple[list, dict] | None]], steps: int) -> list[Prediction]:
+        """predict for each (frames, known) of several windows, with one CNN pass over all their proposals
+        (a pass over 30 proposals cost 69 ms here, 10 passes over 3 of them 155 ms). Each prediction's `cnn`
+        time and `elapsed` count its share of the pass."""
+        start = time.perf_counter()
+        seen = [self.perceive(frames, known) for frames, known in windows]
+        began = time.perf_counter()
+        inputs = [self.cnn_inputs(frames, s["forward"], s["circles"]) for (frames, _), s in zip(windows, seen)]
+        kept = [x for x in inputs if x is not None]
+        probs = self.probabilities(np.concatenate(kept) if kept else None)
+        ends = np.cumsum([0 if x is None else len(x) for x in inputs])
+        share = (time.perf_counter() - began) / max(len(windows), 1)
+        out = []
+        for s, a, b in zip(seen, np.r_[0, ends[:-1]], ends):
+            now = time.perf_counter()
+            out.append(self.conclude(s, probs[a:b], steps, now - share, now - share - s["elapsed"]))
+        return out
+
+    def perceive(self, frames: list[np.ndarray], known=None) -> dict:
+        """The proposals of a window and the flows the CNN reads, timed (predict's first part)."""
         q = len(frames)
         timings = {}
         start = time.perf_counter()
         # Only the flows this estimator reads: the CNN's forward flows (none for the buffer-only input), and
         # the backward flows of the thesis's backtracking (ours follows its detections).
         pairs = list(range(q - 1))
-        flows = start_flows(frames, self.flow, self.params["flow"], self.spynet,
-                            forward=pairs if self.meta["kind"] != "buffer" else [],
-                            backward=pairs if self.estimator == "thesis" else [])
+        if known is None:
+            flows = start_flows(frames, self.flow, self.params["flow"], self.spynet,
+                                forward=pairs if self.meta["kind"] != "buffer" else [],
+                                backward=pairs if self.estimator == "thesis" else [])
+        elif self.estimator == "ours":
+            flows = lambda boxes=None: (dict(enumerate(known[0])), {})  # noqa: E731
+        else:
+            raise ValueError("Deanimator.predict: known flows and detections are ours' alone")
 
         def propose(backward):
             began = time.perf_counter()
-            out = window_proposals(dict(enumerate(frames)), backward, -1, q, self.estimator, self.replay)
+            out = window_proposals(dict(enumerate(frames)), backward, -1, q, self.estimator, self.replay, self.camera,
+                                   None if known is None else known[1])
             return out, time.perf_counter() - began
 
         if self.estimator == "thesis":  # its backtracking reads the backward flows
@@ -232,15 +276,19 @@ class Deanimator:
             forward, _ = flows(flow_boxes(proposals[0], *frames[0].shape[:2]) if self.boxes else None)
             timings["flow"] = time.perf_counter() - start
         circles, colours, v_ours, v_flow = proposals
-        velocity_px = v_ours if self.estimator == "ours" else v_flow
+        return {"circles": circles, "colours": colours, "velocity_px": v_ours if self.estimator == "ours" else v_flow,
+                "forward": [forward[i] for i in sorted(forward)], "timings": timings,
+                "elapsed": time.perf_counter() - start}
 
-        began = time.perf_counter()
-        probs = self.classify(frames, [forward[i] for i in sorted(forward)], circles)  # what the CNN trained on
+    def conclude(self, seen: dict, probs: np.ndarray, steps: int, began: float, start: float) -> Prediction:
+        """Labels, intrinsics, the state and its rollout from a window's proposals and the CNN's probabilities
+        (predict's last part; `began`: when the CNN started, `start`: when the prediction did)."""
+        circles, colours, velocity_px, timings = seen["circles"], seen["colours"], seen["velocity_px"], seen["timings"]
         if self.calibration is not None:
             ratio, shading = self.calibration
             circles = np.concatenate([circles[..., :2], circles[..., 2:] / ratio], axis=-1)
             colours = np.clip(colours / shading, 0.0, 1.0)
-        cnn_labels, labels = probs.argmax(1), self.label(probs, circles, colours)
+        cnn_labels, (labels, posterior) = probs.argmax(1), self.label(probs, circles, colours)
         timings["cnn"] = time.perf_counter() - began
 
         began = time.perf_counter()
@@ -251,6 +299,6 @@ class Deanimator:
         balls = self.balls(labels, radii, colours)
         states, _ = self.rollout(balls, positions, velocities, rolling_spin(velocities, radii), steps)
         timings["physics"] = time.perf_counter() - began
-        return Prediction(circles, colours, velocity_px, labels, cnn_labels, balls, states,
+        return Prediction(circles, colours, velocity_px, labels, cnn_labels, posterior, balls, states,
                           {k: timings[k] for k in ("flow", "detection", "cnn", "physics")},
                           time.perf_counter() - start)

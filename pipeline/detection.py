@@ -16,7 +16,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["detect_thesis", "detect", "foreground", "fit_circle", "fit_union", "whole_distances"]
+__all__ = ["detect_thesis", "detect", "foreground", "fit_circle", "fit_union", "silhouette_points", "whole_distances"]
 
 
 # ------------------------------------------------------------------ the thesis
@@ -257,3 +257,17 @@ def detect(rgb: np.ndarray, min_radius: float = 3.0) -> np.ndarray:
         out.append(circles + (x0, y0, 0.0))
     res = np.concatenate(out) if out else np.zeros((0, 3))
     return res[np.isfinite(res).all(axis=1) & (res[:, 2] >= min_radius) & (res[:, 2] <= max(h, w))]
+
+
+def silhouette_points(rgb: np.ndarray, circles: np.ndarray, band: float = 1.5) -> list[np.ndarray]:
+    """Each circle's own points (M_k, 2) of the frame's sub-pixel foreground boundary: those within `band` px
+    of it and clear of every other circle (where two silhouettes meet, a point belongs to neither)."""
+    pts = _cracks(foreground(rgb))
+    circles = np.asarray(circles, dtype=float).reshape(-1, 3)
+    if not len(circles) or not len(pts):
+        return [np.zeros((0, 2)) for _ in circles]
+    s = _signed(pts, circles)
+    own = np.argmin(s, axis=1)
+    best = s[np.arange(len(pts)), own]
+    clear = np.partition(s, 1, axis=1)[:, 1] - best > band if len(circles) > 1 else np.ones(len(pts), bool)
+    return [pts[clear & (own == k) & (np.abs(best) < band)] for k in range(len(circles))]

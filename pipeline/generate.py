@@ -9,6 +9,11 @@ from pipeline.physics import World, rolling_spin
 from pipeline.scene import sample_scene, sim_seed
 
 
+def scenery_params(camera: dict) -> dict:
+    """What the renderer draws besides the spheres (conf/camera: floor, walls), as World takes it."""
+    return {"floor": camera.get("floor", "plain"), "walls": camera.get("walls", "hidden")}
+
+
 def num_frames(params: dict) -> int:
     return int(round(params["generate"]["duration_s"] * params["generate"]["fps"]))
 
@@ -24,7 +29,8 @@ def simulate(params: dict, setting: str, split: str, index: int):
     T = num_frames(params)
     states = np.empty((len(balls), T, 13))
     frames, masks = [], []
-    with World(world, camera, balls, int(gen["fps"]), int(params["camera"]["sphere_segments"])) as sim:
+    scenery = scenery_params(params["camera"])
+    with World(world, camera, balls, int(gen["fps"]), int(params["camera"]["sphere_segments"]), **scenery) as sim:
         sim.reset(positions, velocities, spins)
         for j in range(T):
             if j:
@@ -49,8 +55,16 @@ def simulate(params: dict, setting: str, split: str, index: int):
         "lateral_friction": float(world["lateral_friction"]),
         "spinning_friction": float(world["spinning_friction"]),
         "restitution": float(world["restitution"]),
-        "camera": camera.to_json(),
+        "camera": {**camera.to_json(), **scenery},
     }
     for i, ball in enumerate(balls):
         info[str(i)] = ball.to_json()
     return info, states, frames, masks
+
+
+def render_background(params: dict) -> np.ndarray:
+    """The empty box as the generator's camera sees it (what a user photographs before the spheres roll)."""
+    camera = Camera.from_params(params["camera"], params["world"])
+    with World(params["world"], camera, [], int(params["generate"]["fps"]), int(params["camera"]["sphere_segments"]),
+               **scenery_params(params["camera"])) as sim:
+        return sim.render()[0]

@@ -37,6 +37,7 @@ def _import_pybullet():
 p = _import_pybullet()
 
 from pipeline.camera import Camera
+from pipeline.config import FLOORS, WALLS
 
 STATE_COLUMNS = [
     "pose_x", "pose_y", "pose_z",
@@ -113,6 +114,22 @@ def _sphere_mesh(radius: float, segments: int) -> tuple[list, list]:
     return (radius * vertices).tolist(), indices
 
 
+CHECKER_TILE = 0.125            # metres: a square of the checker floor
+
+
+def _checker_floor(client: int, extent: float) -> None:
+    """A textured quad at floor level (pybullet_data's checker_blue.png, 2 x 2 squares, tiled by its UVs)."""
+    import pybullet_data
+
+    tex = p.loadTexture(os.path.join(pybullet_data.getDataPath(), "checker_blue.png"), physicsClientId=client)
+    n = extent / CHECKER_TILE  # the png's repeats across the quad (2 squares each, 2 extent wide)
+    quad = [[-extent, -extent, 0.0], [extent, -extent, 0.0], [extent, extent, 0.0], [-extent, extent, 0.0]]
+    vis = p.createVisualShape(p.GEOM_MESH, vertices=quad, indices=[0, 1, 2, 0, 2, 3],
+                              uvs=[[0, 0], [n, 0], [n, n], [0, n]], normals=[[0, 0, 1]] * 4, physicsClientId=client)
+    body = p.createMultiBody(0, -1, vis, [0, 0, 0], physicsClientId=client)
+    p.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=client)
+
+
 _IDLE_CLIENTS: list[int] = []  # DIRECT clients of closed worlds, emptied by resetSimulation, for reuse
 
 
@@ -129,7 +146,8 @@ def _client() -> int:
 class World:
     """A PyBullet world of its own (DIRECT client): deterministic regardless of what else runs."""
 
-    def __init__(self, world: dict, camera: Camera, balls: list[Ball], fps: int, sphere_segments: int = 32):
+    def __init__(self, world: dict, camera: Camera, balls: list[Ball], fps: int, sphere_segments: int = 32,
+                 floor: str = "plain", walls: str = "hidden"):
         self.camera = camera
         self.balls = list(balls)
         self.fps = int(fps)
@@ -144,23 +162,30 @@ class World:
         half = float(world["box_size"]) / 2.0
         wall_h = float(world["wall_height"])
         thick = 0.05
-        # The floor and walls are invisible (alpha 0): the camera sees only the spheres
-        # on the renderer's white background. A drawn floor costs TinyRenderer ~10 ms
-        # a frame against ~1.5 ms for the spheres, and a body without a visual shape
-        # is drawn from its collision shape, hence the transparent visual.
-        parts = [([half + thick, half + thick, thick], [0, 0, -thick], 0.0)]
+        # By default the floor and walls are invisible (alpha 0): the camera sees only the
+        # spheres on the renderer's white background. A drawn floor costs TinyRenderer ~10 ms
+        # a frame against ~1.5 ms for the spheres, and a body without a visual shape is
+        # drawn from its collision shape, hence the transparent visual. `floor: checker` and
+        # `walls: shown` draw them (footage that is not ours: pipeline.footage).
+        if floor not in FLOORS or walls not in WALLS:
+            raise ValueError(f"camera.floor / camera.walls: expected one of {FLOORS} / {WALLS}, got {floor!r} / {walls!r}")
+        parts = [([half + thick, half + thick, thick], [0, 0, -thick], 0.0, (1, 1, 1, 0))]
+        wall_rgba = (0.55, 0.55, 0.55, 1) if walls == "shown" else (1, 1, 1, 0)
         for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             ext = [thick, half + 2 * thick, wall_h / 2] if sx else [half + 2 * thick, thick, wall_h / 2]
-            parts.append((ext, [sx * (half + thick), sy * (half + thick), wall_h / 2], 1.0))
-        for ext, pos, restitution in parts:
+            parts.append((ext, [sx * (half + thick), sy * (half + thick), wall_h / 2], 1.0, wall_rgba))
+        for ext, pos, restitution, rgba in parts:
             shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=ext, physicsClientId=c)
-            hidden = (p.createVisualShape(p.GEOM_BOX, halfExtents=ext, rgbaColor=[1, 1, 1, 0], physicsClientId=c)
+            hidden = (p.createVisualShape(p.GEOM_BOX, halfExtents=ext, rgbaColor=list(rgba), physicsClientId=c)
                       if self.rendered else -1)
             body = p.createMultiBody(0, shape, hidden, pos, physicsClientId=c)
             p.changeDynamics(
                 body, -1, lateralFriction=1.0, rollingFriction=0.0, spinningFriction=0.0,
                 restitution=restitution, physicsClientId=c,
             )
+
+        if floor == "checker" and self.rendered:
+            _checker_floor(c, half + 2 * thick)
 
         self.ids = []
         for ball in self.balls:
@@ -183,8 +208,8 @@ class World:
                 physicsClientId=c,
             )
             self.ids.append(body)
-        self._mask_lut = np.zeros(max(self.ids) + 2, dtype=np.uint8)
-        self._mask_lut[np.asarray(self.ids) + 1] = np.arange(1, len(self.ids) + 1)
+        self._mask_lut = np.zeros(p.getNumBodies(physicsClientId=c) + 1, dtype=np.uint8)  # body id + 1 -> 0 or i + 1
+        self._mask_lut[np.asarray(self.ids, dtype=np.int64) + 1] = np.arange(1, len(self.ids) + 1)
 
     def reset(self, positions, velocities, angular_velocities=None, orientations=None) -> None:
         """Place every sphere: positions (n, 3), linear (n, 3) and angular (n, 3) velocities."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.detection import detect, detect_thesis
+from pipeline.detection import detect, detect_thesis, silhouette_points
 from pipeline.motion import Replay, our_velocity
 
 DETECTORS = ("thesis", "ours")
@@ -112,12 +112,14 @@ def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float)
     return out
 
 
-def backtrack_ours(found: np.ndarray, frames: dict, t: int, q: int, gate: float) -> np.ndarray:
-    """Centres (q, N, 2) in frames t+1..t+q of the spheres found at t+q (N, 3), through our detections."""
+def backtrack_ours(found: np.ndarray, frames: dict, t: int, q: int, gate: float, known: dict | None = None) -> np.ndarray:
+    """Centres (q, N, 2) in frames t+1..t+q of the spheres found at t+q (N, 3), through our detections
+    (those `known` already, by frame index, are not detected again)."""
     n = len(found)
     centres = np.zeros((q, n, 2))
     centres[-1] = found[:, :2]
-    detections = {a: detect(frames[a]) for a in range(t + 1, t + q)}
+    known = known or {}
+    detections = {a: known[a] if a in known else detect(frames[a]) for a in range(t + 1, t + q)}
     for k in range(q - 2, -1, -1):  # frame t+1+k
         a = t + 1 + k
         if k == q - 2:  # one later centre known: the detection chain that moves most uniformly
@@ -140,19 +142,39 @@ def backtrack_thesis(found: np.ndarray, backward: dict, t: int, q: int) -> np.nd
     return centres
 
 
-def window_proposals(frames: dict, backward: dict, t: int, q: int, detector: str, replay: Replay | None = None):
+def sphere_circles(rgb: np.ndarray, found: np.ndarray, camera) -> np.ndarray:
+    """The image circles (N, 3) of the spheres whose silhouettes were found as circles `found` (N, 3): the
+    projected centre and the radius on the optical axis (pipeline.camera), from each silhouette's boundary."""
+    out = found.copy()
+    for k, pts in enumerate(silhouette_points(rgb, found)):
+        if len(pts) >= 8:
+            centre, radius = camera.sphere_from_silhouette(pts, found[k])
+            out[k] = [*camera.project(centre), camera.sphere_radius_px(radius)]
+    return out
+
+
+def window_proposals(frames: dict, backward: dict, t: int, q: int, detector: str, replay: Replay | None = None,
+                     camera=None, known: dict | None = None):
     """Proposals of one window: circles (q, N, 3) for frames t+1..t+q, colours (N, 3), velocities.
 
     frames: frame index -> RGB uint8; backward: a -> flow (a+1 -> a) float32 (H, W, 2), the
     pairs the thesis's backtracking reads (ours reads none: it follows its detections;
     v_flow is nan without the last pair); replay: the physics our velocity uses (None: without it).
+    camera: where perspective shows (`Camera.wide`), the silhouettes at t+q give each sphere's circle
+    (`sphere_circles`), and the buffer centres move by the same shift (it varies by ~0.001 px per px).
+    known: frame index -> our detections there, already made (ours).
     """
     last = t + q
-    found = detect(frames[last]) if detector == "ours" else detect_thesis(frames[last])
+    known = known or {}
+    found = (known[last] if last in known else detect(frames[last])) if detector == "ours" else \
+        detect_thesis(frames[last])
     n = len(found)
     gate = 0.15 * max(frames[last].shape[:2])  # ~ the fastest start speed's displacement per frame
-    centres = backtrack_ours(found, frames, t, q, gate) if detector == "ours" else \
+    centres = backtrack_ours(found, frames, t, q, gate, known) if detector == "ours" else \
         backtrack_thesis(found, backward, t, q)
+    if camera is not None and camera.wide and n:
+        seen, found = found, sphere_circles(frames[last], found, camera)
+        centres = centres + (found[:, :2] - seen[:, :2])[None]
     radii = np.broadcast_to(found[:, 2], (q, n))
     circles = np.concatenate([centres, radii[..., None]], axis=-1)
     colours = mean_colour(frames[last], found)

@@ -60,7 +60,7 @@ def libraries(rng: np.random.Generator) -> dict:
     world = {"box_size": 1.0, "wall_height": 0.2, "gravity": 9.81, "physics_hz": 240}
     balls = [Ball(0, (0.7, 0.3, 0.2), 0.07, 0.4, 0.01, 0.5, 0.001, 0.9),
              Ball(1, (0.3, 0.7, 0.5), 0.04, 0.2, 0.0001, 0.5, 0.001, 0.9)]
-    with World(world, Camera(64, 64, 100.0), balls, 30, 16) as sim:
+    with World(world, Camera.top_down(64, 64, 100.0), balls, 30, 16) as sim:
         sim.reset([[-0.2, 0.0, 0.07], [0.2, 0.01, 0.04]], [[2.0, 0.0, 0.0], [-1.5, 0.3, 0.0]])
         for _ in range(10):
             sim.step_frame()

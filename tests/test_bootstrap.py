@@ -82,7 +82,7 @@ def test_the_bootstrap_is_seeded():
 
 def test_timing_is_paired_over_the_timed_windows():
     def pred(elapsed):
-        return Prediction(*([None] * 7), timings={"flow": elapsed / 2, "detection": 0.0, "cnn": elapsed / 2,
+        return Prediction(*([None] * 8), timings={"flow": elapsed / 2, "detection": 0.0, "cnn": elapsed / 2,
                                                   "physics": 0.0}, elapsed=elapsed)
     rng = np.random.default_rng(8)
     slow = rng.uniform(0.05, 0.15, 24)  # windows differ a lot; ours is 10 ms faster on each

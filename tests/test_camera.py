@@ -9,7 +9,7 @@ from pipeline.generate import simulate
 
 @pytest.fixture
 def camera():
-    return Camera(width=256, height=256, distance=10.0)
+    return Camera.top_down(256, 256, 10.0)
 
 
 def test_box_corners_are_the_image_borders(camera):

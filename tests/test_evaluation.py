@@ -183,8 +183,8 @@ def test_our_labels_weigh_the_cnn_by_the_motion_and_the_size_in_mass_friction():
     probs = np.zeros((2, 6))
     probs[0, [1, 4]] = [0.6, 0.4]             # radius 0.07 sure, friction wrong way round
     probs[1, [0, 1, 4]] = [0.55, 0.2, 0.25]   # and a radius of 0.04 more likely than the 0.07 measured
-    np.testing.assert_array_equal(thesis.label(probs, circles, colours), [1, 0])
-    np.testing.assert_array_equal(ours.label(probs, circles, colours), [4, 1])  # high, then low and the size seen
+    np.testing.assert_array_equal(thesis.label(probs, circles, colours)[0], [1, 0])
+    np.testing.assert_array_equal(ours.label(probs, circles, colours)[0], [4, 1])  # high, then low and the size seen
 
 
 def test_spynet_in_the_boxes_the_cnn_reads_gives_the_cnns_inputs_of_whole_frames(sims):

@@ -1,0 +1,1 @@
+"""`vda`: the command line (vda/cli.py)."""

@@ -1,0 +1,5 @@
+import sys
+
+from vda.cli import main
+
+sys.exit(main())
