@@ -136,6 +136,8 @@ train:
   augment: true
   crop: 128
   size: 48
+  distributed: none
+  processes: 2
 evaluate:
   precision: float32
   timed_windows: 24
@@ -147,3 +149,4 @@ cpu:
 parallel:
   n_jobs: 2
   backend: loky
+  address: null

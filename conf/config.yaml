@@ -85,6 +85,8 @@ train:
   augment: true         # each batch in a random one of the square's 8 symmetries (not in the thesis; README)
   crop: 128             # frame pixels around the proposal's q centres; 0: the full frame
   size: 48              # network input size (the crop is resized to it)
+  distributed: none     # ddp: the stage runs itself under torchrun, `processes` ranks sharing each batch
+  processes: 2          #   (DistributedDataParallel; gloo on CPUs, NCCL and a GPU per rank where there are GPUs)
 
 # De-animating a test window (evaluate, report).
 evaluate:
@@ -100,7 +102,9 @@ cpu:
   isa: avx2
   threads: 2
 
-# Local workers (joblib). Output is identical for any n_jobs.
+# Where the per-simulation work runs (stages/common.py). Output is identical for any n_jobs and backend.
 parallel:
   n_jobs: 2
-  backend: loky
+  backend: loky         # joblib's loky | threading | multiprocessing, or dask
+  address: null         # dask: a scheduler (tcp://host:8786), its workers started in this folder; null: a
+                        # LocalCluster of n_jobs worker processes here

@@ -56,7 +56,7 @@ class Camera:
         if not abs(K[0, 0] - K[1, 1]) <= 1e-6 * K[0, 0] or K[0, 1] or K[2].tolist() != [0.0, 0.0, 1.0]:
             raise ValueError("camera K: needs square pixels (fx = fy), no skew, last row 0 0 1")
         if self.distance <= 0:
-            raise ValueError(f"camera t: the camera is {self.distance} m above the floor, not above it")
+            raise ValueError(f"camera t: the camera must be above the floor, not {self.distance} m above it")
 
     @classmethod
     def top_down(cls, width: int, height: int, distance: float, view: float = 1.0, box_size: float | None = None):
@@ -66,7 +66,7 @@ class Camera:
         fy = height * distance / view
         K = [[fx, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]]
         return cls(int(width), int(height), _tuple(K), _tuple(np.diag([1.0, -1.0, -1.0])),
-                   (float(0.0), float(0.0), float(distance)), float(view if box_size is None else box_size))
+                   (0.0, 0.0, float(distance)), float(view if box_size is None else box_size))
 
     @classmethod
     def from_params(cls, camera: dict, world: dict) -> "Camera":

@@ -21,6 +21,10 @@ def valid_starts(num_frames: int, q: int, future: int) -> np.ndarray:
 def window_starts(seed: int, setting: str, split: str, index: int, count: int, num_frames: int,
                   q: int, future: int) -> np.ndarray:
     """`count` distinct starts drawn uniformly from the valid ones, sorted; the same for every flow method."""
+    if q < 2:
+        raise ConfigError(f"buffer.q: needs at least 2 buffer frames (a velocity), got {q}")
+    if future < 1:
+        raise ConfigError(f"buffer.future: needs at least 1 frame to predict, got {future}")
     starts = valid_starts(num_frames, q, future)
     if len(starts) == 0:
         raise ConfigError(f"buffer.q: {q} buffer + {future} future frames do not fit in {num_frames} frames")

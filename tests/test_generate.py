@@ -33,6 +33,54 @@ def test_byte_identical_for_any_worker_count(generated, smoke_params, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+def test_byte_identical_on_a_dask_cluster(generated, smoke_params, tmp_path):
+    """parallel.backend: dask without an address: a LocalCluster of n_jobs worker processes here."""
+    out = tmp_path / "friction"
+    generate_setting({**smoke_params, "parallel": {"n_jobs": 2, "backend": "dask", "address": None}}, "friction", out,
+                     progress=False)
+    assert tree_digest(out) == tree_digest(generated)
+
+
+def kill_once(marker: Path, params: dict, setting: str, split: str, index: int, out: Path) -> None:
+    """write_one, except that the first worker to run train/sim-00001 dies mid-task (SIGKILL, no cleanup)."""
+    import os
+    import signal
+
+    from stages.generate import write_one
+
+    if (split, index) == ("train", 1) and not marker.exists():
+        marker.touch()
+        os.kill(os.getpid(), signal.SIGKILL)
+    write_one(params, setting, split, index, out)
+
+
+def test_a_dask_worker_killed_mid_task_is_retried(generated, smoke_params, tmp_path):
+    from pipeline.scene import SPLITS
+    from stages.common import parallel_map
+
+    out = tmp_path / "friction"
+    for split in SPLITS:
+        (out / split).mkdir(parents=True)
+    jobs = [(tmp_path / "killed", smoke_params, "friction", split, i, out)
+            for split in SPLITS for i in range(int(smoke_params["generate"]["sims"][split]))]
+    list(parallel_map(kill_once, jobs, {"n_jobs": 2, "backend": "dask", "address": None}, "kill", progress=False))
+    assert (tmp_path / "killed").exists()  # a worker did die
+    assert tree_digest(out) == tree_digest(generated)
+
+
+def test_an_unreachable_dask_scheduler_is_refused_in_seconds(smoke_params, tmp_path):
+    import time
+
+    params = {**smoke_params, "parallel": {"n_jobs": 2, "backend": "dask", "address": "tcp://127.0.0.1:9"}}
+    began = time.monotonic()
+    r = run_stage("generate", "--setting", "friction", "--out", str(tmp_path / "friction"),
+                  "--params", str(write_params(tmp_path / "params.yaml", params)), cwd=tmp_path)
+    assert r.returncode == 1 and time.monotonic() - began < 60
+    assert r.stderr.strip().splitlines()[-1].startswith(
+        "error: parallel.address: no Dask scheduler answers at tcp://127.0.0.1:9 within 10 s")
+    assert not (tmp_path / "friction").exists() and not (tmp_path / "friction.tmp").exists()
+
+
 def test_folder_format_and_reader(generated, smoke_params):
     sims = sim_dirs(generated / "train")
     assert len(sims) == smoke_params["generate"]["sims"]["train"]
