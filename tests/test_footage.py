@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 
 import cv2
@@ -138,8 +139,8 @@ def test_vda_predict_on_a_folder_and_on_a_video(smoke_repo, clip, tmp_path):
     assert len(rows) == 1 + 3 * 7 and rows[0].startswith("frame,step,sphere,x,y,z")
     assert len(list((out / "frames").glob("pred-*.png"))) == 6 and (out / "animation.gif").stat().st_size > 0
 
-    video = tmp_path / "clip.avi"  # MJPG: lossy, as a user's footage
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (128, 128))
+    video = tmp_path / "clip.mp4"  # MPEG-4: lossy, as a user's footage
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (128, 128))
     for f in sorted(folder.iterdir(), key=lambda p: int(p.stem.split("_")[1])):
         writer.write(cv2.imread(str(f)))
     writer.release()
@@ -160,10 +161,17 @@ def test_vda_predict_refuses_bad_input(smoke_repo, clip, tmp_path):
     folder, sim = clip
     bad = tmp_path / "bad"
     bad.mkdir()
-    for f in list(folder.iterdir())[:6]:
-        (bad / f.name).write_bytes(f.read_bytes())
+    for i in range(6):
+        shutil.copy(folder / f"frame_{i}.png", bad)
     (bad / "frame_3.png").write_bytes(b"broken")
+    mixed = tmp_path / "mixed"
+    shutil.copytree(bad, mixed)
+    write_png(mixed / "frame_3.png", np.full((96, 128, 3), 255, np.uint8))
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps(Camera.top_down(256, 256, 100.0).to_json()))
     cases = [
+        ([mixed], "frame_3.png: 128x96 px, the first frame is 128x128"),
+        ([folder, "--camera", camera], "camera.json: the camera is 256x256 px, the frames 128x128"),
         ([bad], "frame_3.png: corrupt or unreadable image"),
         ([folder, "--start", 999], "--start: 999 leaves no 3 buffer frames"),
         ([folder, "--q", 1], "--q: needs at least 2 buffer frames"),
