@@ -20,6 +20,7 @@ stages:
       - stages/__init__.py
       - stages/__main__.py
       - stages/common.py
+      - stages/compose.py
       - stages/paths.py
     params:
       - cpu
@@ -48,6 +49,7 @@ stages:
       - stages/__init__.py
       - stages/__main__.py
       - stages/common.py
+      - stages/compose.py
       - stages/paths.py
       - data/sims
     params:
@@ -81,6 +83,7 @@ stages:
       - stages/__init__.py
       - stages/__main__.py
       - stages/common.py
+      - stages/compose.py
       - stages/paths.py
       - data/sims/${item.setting}
       - models/spynet   # read by the spynet entries only (a matrix has one deps list)
@@ -123,6 +126,7 @@ stages:
       - stages/__init__.py
       - stages/__main__.py
       - stages/common.py
+      - stages/compose.py
       - stages/paths.py
       - data/sims/${item.setting}
       - data/flow/${item.setting}/${item.flow}
@@ -162,6 +166,7 @@ stages:
       - stages/__init__.py
       - stages/__main__.py
       - stages/common.py
+      - stages/compose.py
       - stages/paths.py
       - data/sims/${item.setting}
       - data/flow/${item.setting}/${item.flow}
@@ -241,6 +246,7 @@ stages:
       - stages/__init__.py
       - stages/__main__.py
       - stages/common.py
+      - stages/compose.py
       - stages/paths.py
       - data/sims/${item.setting}
       - models/${item.setting}/${item.flow}/${item.input}
@@ -330,6 +336,7 @@ stages:
       - stages/__init__.py
       - stages/__main__.py
       - stages/common.py
+      - stages/compose.py
       - stages/paths.py
       - reference/thesis_results.json
       - experiments/choices.json

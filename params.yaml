@@ -142,6 +142,7 @@ evaluate:
   precision: float32
   timed_windows: 24
   bootstrap: 2000
+  spin: launch
   calibrate: true
 cpu:
   isa: avx2

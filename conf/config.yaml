@@ -93,6 +93,8 @@ evaluate:
   precision: float32    # the CNN and SpyNet at test time; bfloat16 (faster, needs cpu.isa: native and AVX512-BF16 or AMX)
   timed_windows: 24     # test windows timed apart, on an otherwise idle machine (the scoring runs in parallel)
   bootstrap: 2000       # resamples of whole simulations for every 95% interval
+  spin: launch          # ours' spin at t+q: slid since the clip's first frame, launched without spin (as generate's
+                        # initial_spin: zero), carried through a collision in the buffer; rolling: the thesis's
   calibrate: true       # ours: divide out what the renderer does to a sphere's radius and colour (pipeline/deanimate.py;
                         # on val: reconstruction MSE 0.0013-0.0014 -> 0.0003-0.0004, experiments/choices.json)
 

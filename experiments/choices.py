@@ -225,6 +225,30 @@ def calibration(params: dict, settings) -> dict:
     return out
 
 
+def spin_choice(params: dict, settings) -> dict:
+    """Ours on the val windows (farneback) with each `evaluate.spin`: the position error at steps 1 and 20 (mean,
+    median), the spin error at t+q (rad/s) and how often ours says rightly whether a sphere slips, each setting."""
+    from pipeline.deanimate import SPINS
+    from stages.evaluate import evaluate_split
+
+    out = {}
+    for setting in settings:
+        out[setting] = {}
+        for spin in SPINS:
+            p = copy.deepcopy(params)
+            p["evaluate"]["spin"] = spin
+            scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            m = scores["ours"].metrics(mm)
+            out[setting][spin] = {"position_1": m["position_error"]["1"]["mean"],
+                                  "position_20": m["position_error"]["20"]["mean"],
+                                  "position_20_median": m["position_error"]["20"]["median"],
+                                  "spin_error": m["spin_error"]["mean"], "slip_accuracy": m["slip_accuracy"]}
+    return out
+
+
+ONLY = {"calibrate": calibration, "spin": spin_choice}  # the choices `--only` measures again
+
+
 def commit() -> str:
     return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
 
@@ -233,10 +257,11 @@ def main() -> None:
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=["calibrate"], help="measure this one choice again, keep the rest")
-    if parser.parse_args().only:  # one key of the committed file, with the commit it was measured at
+    parser.add_argument("--only", choices=sorted(ONLY), help="measure this one choice again, keep the rest")
+    only = parser.parse_args().only
+    if only:  # one key of the committed file, with the commit it was measured at
         result = json.loads(OUT.read_text())
-        result["calibrate"] = {"commit": commit(), "settings": calibration(PARAMS, PARAMS["grid"]["settings"])}
+        result[only] = {"commit": commit(), "settings": ONLY[only](PARAMS, PARAMS["grid"]["settings"])}
         write_text(OUT, json.dumps(result, indent=2) + "\n")
         print(f"wrote {OUT}")
         return
@@ -263,6 +288,7 @@ def main() -> None:
             f"scale {2 * float(params['flow']['spynet']['scale'])}": {"scale": 2 * float(params["flow"]["spynet"]["scale"])},
             "iterations x2": {"iterations": [2 * int(i) for i in params["flow"]["spynet"]["train"]["iterations"]]}}),
         "calibrate": {"commit": commit(), "settings": calibration(params, settings)},
+        "spin": {"commit": commit(), "settings": spin_choice(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

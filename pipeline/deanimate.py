@@ -4,8 +4,11 @@
 evaluation measures what a user running it on footage would get. The estimator
 picks the perception: `ours` (our detector, sub-pixel centres in every buffer
 frame, our velocity) or `thesis` (SimpleBlobDetector, flow backtracking at the
-centre pixel, velocity from the flow at the centre pixel). Both put the spin of
-rolling without slipping on every sphere and share the CNN. The thesis takes the
+centre pixel, velocity from the flow at the centre pixel). The thesis's puts the spin
+of rolling without slipping on every sphere; ours (`evaluate.spin: launch`) the spin of
+a sphere that has slid since the clip's first frame, launched without spin, and through a
+collision seen in the buffer the state a one-frame replay carries (`Deanimator.motion`). Both
+share the CNN. The thesis takes the
 CNN's label; ours weighs the CNN's probabilities by how well each label's intrinsics
 (rolling friction, radius, colour) explain the motion, size and colour it measured
 (`pipeline.evidence`).
@@ -28,14 +31,27 @@ from pipeline.camera import Camera
 from pipeline.cnn import fuse_batch_norm
 from pipeline.cnn_inputs import flow_boxes, proposal_input
 from pipeline.detection import detect
+from pipeline.errors import ConfigError
 from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import for_inference
-from pipeline.motion import Replay
+from pipeline.motion import REPLAY_AGREEMENT, Replay, buffer_motion
 from pipeline.proposals import mean_colour, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
+SPINS = ("rolling", "launch")
+
+
+def launch_spin(velocities: np.ndarray, radii: np.ndarray, elapsed: float, sliding: float) -> np.ndarray:
+    """(N, 3) the spin of spheres launched without spin `elapsed` seconds ago that have slid since, at their
+    velocities (N, 3) m/s. Sliding friction (`sliding` = mu_l g, m/s^2) slows a solid sphere by mu_l g and
+    spins it up at (5/2) mu_l g / r, so r |omega| = (5/2) mu_l g t until it reaches |v| and the sphere rolls:
+    the rolling spin times min(1, 2.5 mu_l g t / |v|). (On val, spin from the true linear state at t+q,
+    position error at step 20: mass 9.75 px with the rolling spin, 8.72 with this.)"""
+    speed = np.linalg.norm(np.asarray(velocities)[:, :2], axis=1)
+    share = np.minimum(1.0, 2.5 * sliding * elapsed / np.maximum(speed, 1e-12))
+    return rolling_spin(velocities, radii) * share[:, None]
 
 
 @dataclass
@@ -142,6 +158,9 @@ class Deanimator:
         self.boxes = spynet is not None and precision == "float32"
         self.camera, self.fps, self.flow, self.estimator = camera, fps, flow, estimator
         self.world = params["world"]
+        self.spin = params["evaluate"]["spin"] if estimator == "ours" else "rolling"  # the thesis's assumption
+        if self.spin not in SPINS:
+            raise ConfigError(f"evaluate.spin: expected one of {', '.join(SPINS)}, got {self.spin!r}")
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
                        if estimator == "ours" else None)  # the physics our velocity and labels know
         # ours: the sphere's own radius and colour, not its rendered silhouette's and shading's (the thesis: as seen)
@@ -205,14 +224,95 @@ class Deanimator:
                     frames[k] = sim.render()[0]
         return np.stack(states), frames
 
+    def motion(self, circles: np.ndarray, balls: list[Ball], velocities: np.ndarray, first: int | None):
+        """(velocities, spins), each (N, 3), at t+q. The thesis's: the velocities given and the rolling spin.
+        Ours: `launch_spin` (the rolling spin where the launch is unknown, `first` None), but the rolling spin
+        where the buffer shows rolling already; and for a sphere whose buffer shows a collision in its last
+        frame (the second difference beyond sliding friction, the replayed centre within REPLAY_AGREEMENT of
+        the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries through it, with the
+        labels' masses (a wall reverses the velocity, not the spin); for one whose collision came a frame
+        earlier, the state that `fit_through` finds. On val, mass/farneback, position error at steps 1 and 20:
+        0.344 and 17.45 px rolling, 0.339 and 17.21 with the launch spin alone, 0.309 and 15.30 with the
+        replay, 0.297 and 13.07 with the fit (experiments/choices.json has every setting's)."""
+        radii = np.array([b.radius for b in balls])
+        if self.spin == "rolling" or not len(balls):
+            return velocities, rolling_spin(velocities, radii)
+        q, sliding = len(circles), float(self.world["lateral_friction"]) * float(self.world["gravity"])
+        last = np.inf if first is None else (first + q - 1) / self.fps  # seconds since the launch at t+q
+        spins = launch_spin(velocities, radii, last, sliding)
+        if q < 3:
+            return velocities, spins
+        centres, size = circles[..., :2], buffer_motion(circles[..., :2]).size[:, 0]
+        seen_rolling = self.replay.rolling(size, self.replay.rolling_decelerations(circles[-1, :, 2]))
+        spins[seen_rolling] = rolling_spin(velocities, radii)[seen_rolling]
+        collided = size > self.replay.sliding
+        if collided.any():
+            cam, before = self.camera, centres[-2]
+            v = cam.velocity_to_world(before, before - centres[-3], radii, self.fps)
+            states, _ = self.rollout(balls, cam.sphere_centre(before, radii), v,
+                                     launch_spin(v, radii, last - 1 / self.fps, sliding), 1)
+            carried = collided & (np.abs(cam.project(states[1, :, 0:3]) - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
+            velocities = np.where(carried[:, None], states[1, :, 7:10], velocities)
+            spins[carried] = states[1, carried, 10:13]
+            earlier = collided & ~carried  # a collision between t+q-2 and t+q-1 (or one the replay missed)
+            if earlier.any():
+                v, s, landed = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps, sliding)
+                velocities = np.where(landed[:, None], v, velocities)
+                spins[landed] = s[landed]
+        return velocities, spins
+
+    def fit_through(self, centres: np.ndarray, balls, which: np.ndarray, elapsed: float, sliding: float, iterations=6):
+        """For spheres `which` that collided between the first two of the three frames `centres` (3, N, 2), whose
+        velocity before it no frame shows: the velocities at the first frame that, played two frames in PyBullet
+        (launch spins; the others at their own velocities), land on the other two (Gauss-Newton on forward
+        differences, from the velocity after and its reflections off either wall). Returns the velocities and
+        spins (N, 3) at the last frame and which spheres' fits landed within REPLAY_AGREEMENT there."""
+        cam, fps = self.camera, self.fps
+        radii = np.array([b.radius for b in balls])
+        c1, c2, c3 = centres
+        start = cam.sphere_centre(c1, radii)
+        # the others: the velocity at the first frame of constant acceleration
+        base = cam.velocity_to_world(c1, (c2 - c1) - 0.5 * (c3 - 2 * c2 + c1), radii, fps)
+        idx = np.flatnonzero(which)
+        seen = np.concatenate([c2[idx], c3[idx]], axis=1).ravel()
+
+        with World(self.world, cam, balls, fps, 0) as sim:
+            def play(x):
+                v = base.copy()
+                v[idx, :2] = x.reshape(-1, 2)
+                sim.reset(start, v, launch_spin(v, radii, elapsed, sliding))
+                sim.step_frame()
+                a = cam.project(sim.state()[idx, 0:3])
+                sim.step_frame()
+                end = sim.state()
+                return np.concatenate([a, cam.project(end[idx, 0:3])], axis=1).ravel(), end
+
+            # start from the velocity the later frames say, and its reflections off either wall
+            post = cam.velocity_to_world(c2, c3 - c2, radii, fps)[idx, :2]
+            guesses = [post * sign for sign in ([1, 1], [-1, 1], [1, -1], [-1, -1])]
+            x = min((g.ravel() for g in guesses), key=lambda g: np.abs(play(g)[0] - seen).sum())
+            for _ in range(iterations):
+                r0 = play(x)[0] - seen
+                J = np.stack([(play(x + 1e-3 * e)[0] - seen - r0) / 1e-3 for e in np.eye(len(x))], axis=1)
+                step = np.linalg.lstsq(J, -r0, rcond=None)[0]
+                x = x + step
+                if np.abs(step).max() < 1e-3:
+                    break
+            fit, end = play(x)
+        ok = np.zeros(len(balls), bool)
+        ok[idx] = np.abs(fit - seen).reshape(len(idx), 2, 2)[:, 1].sum(axis=1) <= REPLAY_AGREEMENT
+        return end[:, 7:10], end[:, 10:13], ok
+
     def render(self, pred: "Prediction", steps) -> dict:
         """Replay a prediction's rollout, rendering the given steps (0 is t+q: the reconstruction)."""
         start = pred.states[0]
         _, frames = self.rollout(pred.balls, start[:, 0:3], start[:, 7:10], start[:, 10:13], max(steps), steps)
         return frames
 
-    def predict(self, frames: list[np.ndarray], steps: int, known: tuple[list, dict] | None = None) -> Prediction:
-        """frames: the q buffer frames (RGB uint8), oldest first.
+    def predict(self, frames: list[np.ndarray], steps: int, known: tuple[list, dict] | None = None,
+                first: int | None = None) -> Prediction:
+        """frames: the q buffer frames (RGB uint8), oldest first; first: the clip's index of frames[0], counted
+        from the frame the spheres were launched in without spin (None: unknown; `Deanimator.motion`).
 
         `elapsed` is the wall time of the whole prediction. Our detector reads no flow, so it runs
         while Farnebäck's flows are computed (SpyNet's run after it, on this thread): for ours
@@ -224,12 +324,13 @@ class Deanimator:
         seen = self.perceive(frames, known)
         began = time.perf_counter()
         probs = self.probabilities(self.cnn_inputs(frames, seen["forward"], seen["circles"]))  # what the CNN trained on
-        return self.conclude(seen, probs, steps, began, start)
+        return self.conclude(seen, probs, steps, began, start, first)
 
-    def predict_many(self, windows: list[tuple[list[np.ndarray], tuple[list, dict] | None]], steps: int) -> list[Prediction]:
-        """predict for each (frames, known) of several windows, with one CNN pass over all their proposals
-        (a pass over 30 proposals cost 69 ms here, 10 passes over 3 of them 155 ms). Each prediction's `cnn`
-        time and `elapsed` count its share of the pass."""
+    def predict_many(self, windows: list[tuple[list[np.ndarray], tuple[list, dict] | None]], steps: int,
+                     firsts: list[int | None] | None = None) -> list[Prediction]:
+        """predict for each (frames, known) of several windows (and each one's `first`), with one CNN pass over
+        all their proposals (a pass over 30 proposals cost 69 ms here, 10 passes over 3 of them 155 ms). Each
+        prediction's `cnn` time and `elapsed` count its share of the pass."""
         start = time.perf_counter()
         seen = [self.perceive(frames, known) for frames, known in windows]
         began = time.perf_counter()
@@ -239,9 +340,9 @@ class Deanimator:
         ends = np.cumsum([0 if x is None else len(x) for x in inputs])
         share = (time.perf_counter() - began) / max(len(windows), 1)
         out = []
-        for s, a, b in zip(seen, np.r_[0, ends[:-1]], ends):
+        for s, a, b, first in zip(seen, np.r_[0, ends[:-1]], ends, firsts or [None] * len(windows)):
             now = time.perf_counter()
-            out.append(self.conclude(s, probs[a:b], steps, now - share, now - share - s["elapsed"]))
+            out.append(self.conclude(s, probs[a:b], steps, now - share, now - share - s["elapsed"], first))
         return out
 
     def perceive(self, frames: list[np.ndarray], known=None) -> dict:
@@ -280,7 +381,8 @@ class Deanimator:
                 "forward": [forward[i] for i in sorted(forward)], "timings": timings,
                 "elapsed": time.perf_counter() - start}
 
-    def conclude(self, seen: dict, probs: np.ndarray, steps: int, began: float, start: float) -> Prediction:
+    def conclude(self, seen: dict, probs: np.ndarray, steps: int, began: float, start: float,
+                 first: int | None = None) -> Prediction:
         """Labels, intrinsics, the state and its rollout from a window's proposals and the CNN's probabilities
         (predict's last part; `began`: when the CNN started, `start`: when the prediction did)."""
         circles, colours, velocity_px, timings = seen["circles"], seen["colours"], seen["velocity_px"], seen["timings"]
@@ -297,7 +399,7 @@ class Deanimator:
         positions = self.camera.sphere_centre(last[:, :2], radii)
         velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)
         balls = self.balls(labels, radii, colours)
-        states, _ = self.rollout(balls, positions, velocities, rolling_spin(velocities, radii), steps)
+        states, _ = self.rollout(balls, positions, *self.motion(circles, balls, velocities, first), steps)
         timings["physics"] = time.perf_counter() - began
         return Prediction(circles, colours, velocity_px, labels, cnn_labels, posterior, balls, states,
                           {k: timings[k] for k in ("flow", "detection", "cnn", "physics")},

@@ -112,6 +112,7 @@ class Score:
         self.tally, self.errors = DetectionTally(), StepErrors(future)
         self.refs = {name: StepErrors(future) for name in REFERENCES}
         self.label_hits, self.cnn_hits, self.recon = [], [], []
+        self.spin_errors, self.slip_hits = [], []  # per matched sphere at t+q: |omega_xy error| (rad/s); slipping right
 
     def merge(self, other: "Score") -> None:
         self.tally.tp += other.tally.tp
@@ -124,6 +125,8 @@ class Score:
         self.label_hits += other.label_hits
         self.cnn_hits += other.cnn_hits
         self.recon += other.recon
+        self.spin_errors += other.spin_errors
+        self.slip_hits += other.slip_hits
 
     def terms(self) -> dict[str, list[float]]:
         """The sums every scored number is a function of (STATISTICS), for one simulation."""
@@ -144,6 +147,10 @@ class Score:
             "label_accuracy": float(np.mean(self.label_hits)) if self.label_hits else 0.0,
             "label_accuracy_cnn": float(np.mean(self.cnn_hits)) if self.cnn_hits else 0.0,  # the CNN alone
             "recon_mse": float(np.mean(self.recon)),
+            # the spin at t+q: horizontal angular velocity error (rad/s); whether it slips (contact point faster
+            # than SLIP_SPEED) or rolls, against the truth
+            "spin_error": spread(self.spin_errors) if self.spin_errors else None,
+            "slip_accuracy": float(np.mean(self.slip_hits)) if self.slip_hits else 0.0,
             **self.errors.summary(REPORT_STEPS),
             "windows": len(self.recon),
             "matched_spheres": len(self.label_hits),
@@ -264,7 +271,7 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
               for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
     for name, deanimator in deanimators.items():
         score = scores[name]
-        pred = deanimator.predict(buffer, future)
+        pred = deanimator.predict(buffer, future, first=t + 1)
         pairs = score.tally.add(np.column_stack([pos_px[:, last], radii_px[:, last]]), pred.circles[-1])
         if pairs:
             g = np.array([p[0] for p in pairs])
@@ -274,6 +281,10 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
             true_labels = np.array([sim.balls[i].label for i in g])
             score.label_hits += (pred.labels[k] == true_labels).tolist()
             score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
+            spin, spin_true = pred.states[0, k, 10:12], true[g, 10:12]
+            score.spin_errors += np.linalg.norm(spin - spin_true, axis=1).tolist()
+            slips = contact_speed(pred.states[0, k], radii[g]) > SLIP_SPEED
+            score.slip_hits += (slips == (contact_speed(true[g], radii[g]) > SLIP_SPEED)).tolist()
         score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
         predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
         relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b for i, b in enumerate(sim.balls)]
@@ -285,14 +296,14 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
             score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px], tags)
 
 
-def timed_predictions(deanimators: dict, buffers: list[list[np.ndarray]], future: int) -> dict[str, list]:
-    """{estimator: [Prediction]} for each buffer, the estimators alternating, after one warm-up call each
+def timed_predictions(deanimators: dict, buffers: list[tuple[list[np.ndarray], int]], future: int) -> dict[str, list]:
+    """{estimator: [Prediction]} for each (buffer, its first frame's index), the estimators alternating, after one warm-up call each
     (first calls allocate: oneDNN, OpenCV): the steady-state time per prediction, measured apart from the
     scoring so that nothing else competes for the cores."""
     for deanimator in deanimators.values():
-        deanimator.predict(buffers[0], future)
+        deanimator.predict(buffers[0][0], future, first=buffers[0][1])
     out = {name: [] for name in deanimators}
-    for buffer in buffers:
+    for buffer, first in buffers:
         for name, deanimator in deanimators.items():
-            out[name].append(deanimator.predict(buffer, future))
+            out[name].append(deanimator.predict(buffer, future, first=first))
     return out

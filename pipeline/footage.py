@@ -146,8 +146,14 @@ def crop_for(meta: dict, camera: Camera, trained: Camera) -> dict:
     return {**meta, "crop": int(round(int(meta["crop"]) * camera.pixels_per_metre / trained.pixels_per_metre))}
 
 
-def predict_windows(dean, frames: list[np.ndarray], q: int, steps: int, starts, batch: int = 16):
-    """(start, Prediction) of ours for each window start, in order. Overlapping windows share their work:
+def launched(start: int, launch: int | None) -> int | None:
+    """Frames from the launch to a window's first frame; None where unknown or the window starts before it."""
+    return None if launch is None or start < launch else start - launch
+
+
+def predict_windows(dean, frames: list[np.ndarray], q: int, steps: int, starts, batch: int = 16, launch=None):
+    """(start, Prediction) of ours for each window start, in order (`launch`: the frame the spheres were launched
+    in, without spin; None: unknown, `Deanimator.predict`). Overlapping windows share their work:
     each flow between consecutive frames and our detections in each frame are made once and kept while a
     window still reads them (memory stays flat over a clip of any length), and `batch` windows at a time
     share one CNN pass (`Deanimator.predict_many`: its probabilities differ from one window's pass by float32
@@ -172,4 +178,5 @@ def predict_windows(dean, frames: list[np.ndarray], q: int, steps: int, starts, 
             flows[a] = collect()[0][0]
         windows = [(frames[s:s + q], ([flows[s + i] for i in range(q - 1)] if needs_flow else [],
                                       {i: found[s + i] for i in range(q)})) for s in chunk]
-        yield from zip(chunk, dean.predict_many(windows, steps))
+        firsts = [launched(s, launch) for s in chunk]
+        yield from zip(chunk, dean.predict_many(windows, steps, firsts))

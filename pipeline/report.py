@@ -251,11 +251,33 @@ def breakdown_table(params: dict, res, published: dict) -> list[str]:
     return [f"## Where the error at step {step} comes from", "",
             f"Position error at step {step} ({f0}, test split, pixels) by what each matched sphere's true motion does: "
             "the window's start (frame t; spheres start without spin and slide), whether it slips at t+q (the contact "
-            "point moves faster than 0.05 m/s: the rolling spin every estimator assumes is wrong), and whether it "
+            "point moves faster than 0.05 m/s: the rolling spin the thesis's estimator assumes is wrong), and whether it "
             "collides (its velocity changes by more than 0.3 m/s in a frame) inside the buffer or the horizon. "
             "Beside ours, the true linear state with the rolling spin (what the rolling assumption alone costs).", "",
             table(["setting", "condition", "value", "spheres", "ours mean", "ours median", "ours p90",
                    "true linear state mean", "true linear state median"], rows), ""]
+
+
+def spin_table(params: dict, res, published: dict) -> list[str]:
+    """The spin at t+q each estimator puts on the matched spheres: its error and whether it slips, against the truth."""
+    rows = []
+    for s in params["grid"]["settings"]:
+        for flow in params["grid"]["flows"]:
+            for e in ESTIMATORS:
+                ms = [res.eval(s, flow, estimator=e, split=split) or {} for split in SCORED_SPLITS]
+                if all(m.get("spin_error") for m in ms):
+                    rows.append([s, flow, e, *(cell for m in ms for cell in (
+                        fmt(m["spin_error"]["mean"], 2), fmt(m["spin_error"]["median"], 2), fmt(m["slip_accuracy"], 3)))])
+    if not rows:
+        return []
+    return ["## The spin at t+q", "",
+            "The horizontal angular velocity each estimator starts its rollout with, against the truth (rad/s), and "
+            "how often it says rightly whether the sphere slips (contact point faster than 0.05 m/s) or rolls. The "
+            "thesis's estimator puts the rolling spin on every sphere; ours (`evaluate.spin: launch`, "
+            "pipeline/deanimate.py) the spin of sliding since the launch and, through a collision in the buffer's "
+            "last frame, the state a frame of PyBullet carries.", "",
+            table(["setting", "flow", "estimator", *(f"{what} {split}" for split in SCORED_SPLITS
+                                                   for what in ("spin error mean", "median", "slip right"))], rows), ""]
 
 
 def ablation_table(params: dict, res, published: dict) -> list[str]:
@@ -351,6 +373,15 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
             rows.append([f"`evaluate.calibrate` (ours; measured at {cal['commit']})", f"ours' val {what}: off / on",
                          " / ".join(f"{fmt(by[s]['false'][key], digits)}, {fmt(by[s]['true'][key], digits)}"
                                     for s in settings if s in by)])
+    spin = (ch or {}).get("spin", {})
+    if spin:
+        by = spin["settings"]
+        for key, what, digits in (("position_1", "position error at step 1 (px)", 3),
+                                  ("position_20", "position error at step 20 (px)", 2),
+                                  ("spin_error", "spin error at t+q (rad/s)", 2), ("slip_accuracy", "slips or rolls right", 3)):
+            rows.append([f"`evaluate.spin` (ours; measured at {spin['commit']})", f"ours' val {what}: rolling / launch",
+                         " / ".join(f"{fmt(by[s]['rolling'][key], digits)}, {fmt(by[s]['launch'][key], digits)}"
+                                    for s in settings if s in by)])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
             rows.append([f"training the CNN on our proposals only ({setting}, {flow})",
@@ -423,7 +454,7 @@ def validation_table(params: dict, res, published: dict) -> list[str]:
 
 
 TABLES = (header, choices_section, detection_table, proposal_table, reconstruction_table, time_label_table,
-          time_breakdown_table, error_table, tail_table, millimetre_table, reference_table, breakdown_table,
+          time_breakdown_table, error_table, tail_table, millimetre_table, reference_table, breakdown_table, spin_table,
           difference_table, validation_table,
           ablation_table, flow_table)
 

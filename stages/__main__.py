@@ -1,7 +1,8 @@
 """Every DVC stage's entry point: `python -m stages <stage> [--params params.yaml] [options]`.
 
-It pins the CPU arithmetic (params `cpu`, pipeline/cpu.py) before numpy, OpenCV or torch load, then runs
-stages/<stage>.py; bad input ends it with one line, `error: ...`, and exit status 1.
+It pins the CPU arithmetic (params `cpu`, pipeline/cpu.py) before numpy, OpenCV or torch load, refuses a
+params.yaml that is not a composition of conf/ (stages/compose.py), then runs stages/<stage>.py; bad input
+ends it with one line, `error: ...`, and exit status 1.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import sys
 from pipeline.config import load_params
 from pipeline.cpu import pin
 from stages.common import fail_in_one_line
+from stages.compose import check as check_composition
 
 STAGES = ("generate", "train_spynet", "flow", "proposals", "train", "evaluate", "report")
 
@@ -24,7 +26,9 @@ def main(argv: list[str]) -> None:
 
     def stage() -> None:
         path = args[args.index("--params") + 1] if "--params" in args[:-1] else "params.yaml"
-        pin(load_params(path)["cpu"])
+        params = load_params(path)
+        pin(params["cpu"])
+        check_composition(path, params)  # a stale params.yaml: refused before any work
         importlib.import_module(f"stages.{name}").main(args)
 
     fail_in_one_line(stage)

@@ -20,8 +20,8 @@ from pipeline.camera import Camera
 from pipeline.cnn import load_checkpoint
 from pipeline.config import positive
 from pipeline.dataset import load_info, load_simulation, sim_dirs
-from pipeline.deanimate import ESTIMATORS, Deanimator, inference_threads
-from pipeline.errors import DataError
+from pipeline.deanimate import ESTIMATORS, SPINS, Deanimator, inference_threads
+from pipeline.errors import ConfigError, DataError
 from pipeline.evaluation import Score, bootstrap, score_window, timed_predictions, timing
 from pipeline.precision import inference_dtype
 from pipeline.scene import SCORED_SPLITS, check_setting
@@ -103,7 +103,7 @@ def time_split(params: dict, setting: str, flow: str, input_name: str, split: st
     for sim_dir in sim_dirs(paths.sims(setting, split)):
         _, frames, starts = sim_windows(params, setting, split, sim_dir)
         dean = dean or deanimators(params, setting, flow, input_name, load_info(sim_dir))
-        buffers += [[frames[t + 1 + i] for i in range(q)] for t in starts]
+        buffers += [([frames[t + 1 + i] for i in range(q)], t + 1) for t in starts]
         if len(buffers) >= count:
             break
     timed = timed_predictions(dean, buffers[:count], future)
@@ -139,6 +139,8 @@ def headline(metrics: dict[str, dict]) -> dict:
 def check(params: dict) -> None:
     for key in ("evaluate.timed_windows", "evaluate.bootstrap"):
         positive(params, key, int)
+    if params["evaluate"]["spin"] not in SPINS:
+        raise ConfigError(f"evaluate.spin: expected one of {', '.join(SPINS)}, got {params['evaluate']['spin']!r}")
 
 
 def main(argv: list[str]) -> None:

@@ -69,7 +69,7 @@ def showcase(params: dict, setting: str, deanimator_for, num_balls: int = 7, sta
     info, states, frames, masks = simulate(p, setting, "showcase", 0)
     q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
     deanimator = deanimator_for(info)
-    pred = deanimator.predict([frames[start + 1 + i] for i in range(q)], future)
+    pred = deanimator.predict([frames[start + 1 + i] for i in range(q)], future, first=start + 1)
     rendered = deanimator.render(pred, list(range(future + 1)))
     last = start + q
     return [frames[last + k] for k in range(future + 1)], [rendered[k] for k in range(future + 1)]

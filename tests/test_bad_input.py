@@ -4,7 +4,8 @@ The stages turn these errors into `error: <line>` and exit status 1 (stages/__ma
 end to end); here each is raised where the defect is first read. Others live beside their subject:
 corrupt and mis-sized PNGs, NaN and short CSVs (test_generate), checkpoints for another setting and
 files that are not checkpoints (test_evaluation), placement (test_scene), an unreachable Dask scheduler
-(test_generate), a user's frames and camera (test_footage).
+(test_generate), a user's frames and camera (test_footage). A params.yaml that conf/ no longer composes (a
+stale composition) is refused by every stage (stages/compose.py), here through generate.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from pipeline.flow import load_flow, save_flow
 from pipeline.windows import window_starts
 from stages.evaluate import evaluate_split
 from stages.train import read_proposals
-from tests.conftest import run_stage, write_params
+from stages.compose import check as check_composition
+from tests.conftest import ROOT, run_stage, write_params
 
 
 def test_a_truncated_npz(tmp_path):
@@ -98,3 +100,23 @@ def test_an_empty_split(smoke_params, tmp_path, monkeypatch):
     with pytest.raises(DataError, match=r"data/sims/mass/test: split folder is missing"):
         evaluate_split(smoke_params, "mass", "farneback", "buffer_flow", "test", progress=False)
 
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda p: p["evaluate"].pop("spin"), "lacks evaluate.spin"),  # composed before conf/ gained the key
+    (lambda p: p["generate"].update(spin="zero"), "has generate.spin, which conf/ does not"),  # renamed since
+])
+def test_a_stale_params_yaml_is_refused(smoke_params, tmp_path, change, message):
+    """params.yaml beside conf/ that conf/ no longer composes (`dvc repro` does not recompose it): every stage
+    refuses it in one line before any work; new values for the same keys (what `dvc exp run -S` writes) run."""
+    shutil.copytree(ROOT / "conf", tmp_path / "conf")
+    params = copy.deepcopy(smoke_params)
+    change(params)
+    r = run_stage("generate", "--setting", "mass", "--out", str(tmp_path / "mass"),
+                  "--params", str(write_params(tmp_path / "params.yaml", params)), cwd=tmp_path)
+    line = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 1 and line.startswith("error: ") and "params.yaml: stale" in line and message in line, r.stderr
+    assert not list(tmp_path.glob("mass*"))
+    (tmp_path / "other.yaml").write_text((tmp_path / "params.yaml").read_text())  # another file: the caller's
+    assert check_composition(tmp_path / "other.yaml", params) is None
+    check_composition(write_params(tmp_path / "params.yaml", smoke_params), smoke_params)  # the smoke profile

@@ -7,11 +7,11 @@ import torch
 from pipeline.camera import Camera
 from pipeline.cnn import build_model, load_checkpoint, save_checkpoint
 from pipeline.cnn_inputs import flow_boxes, proposal_input
-from pipeline.deanimate import Deanimator, renderer_calibration, start_flows
+from pipeline.deanimate import Deanimator, launch_spin, renderer_calibration, start_flows
 from pipeline.errors import DataError
-from pipeline.evaluation import conditions
+from pipeline.evaluation import SLIP_SPEED, conditions, contact_speed
 from pipeline.generate import simulate
-from pipeline.physics import Ball, World
+from pipeline.physics import Ball, World, rolling_spin
 from pipeline.scene import label_table
 from pipeline.spynet import SpyNet
 from tests.conftest import composed
@@ -209,3 +209,65 @@ def test_spynet_in_the_boxes_the_cnn_reads_gives_the_cnns_inputs_of_whole_frames
                                           proposal_input(window, [whole[0], whole[1]], circles[:, k], "buffer_flow", 128, 48))
             compared += 1
     assert compared >= 6
+
+
+def sliding_sphere(params, v0, frames: int, x0=0.0, spin=None):
+    """One sphere of the world's middle radius launched along +x from x0: its states (frames + 1, 13), its ball."""
+    w = params["world"]
+    ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=float(w["radii"][1]), mass=float(w["masses"][1]),
+                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
+                spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
+    cam = Camera.from_params(params["camera"], w)
+    with World(w, cam, [ball], 30, 0) as world:
+        world.reset([[x0, 0.0, ball.radius]], [[v0, 0.0, 0.0]], spin)
+        states = [world.state()[0]]
+        for _ in range(frames):
+            world.step_frame()
+            states.append(world.state()[0])
+    return np.stack(states), ball, cam
+
+
+def test_launch_spin_is_pybullets_sliding_sphere():
+    """A sphere launched without spin: while it slides its spin is the launch spin of its velocity and the time
+    since (to 2% of the rolling spin), far from the rolling spin; once it rolls, the two agree."""
+    params = composed()
+    w = params["world"]
+    states, ball, _ = sliding_sphere(params, 2.0, 10, x0=-0.4)
+    mu_g = float(w["lateral_friction"]) * float(w["gravity"])
+    r = np.array([ball.radius])
+    sliding = contact_speed(states, np.full(len(states), ball.radius)) > SLIP_SPEED
+    assert sliding[1:4].all() and not sliding[-1]  # slides ~0.12 s from 2 m/s, then rolls
+    for k, s in enumerate(states):
+        ours = launch_spin(s[None, 7:10], r, k / 30, mu_g)[0]
+        rolling = rolling_spin(s[None, 7:10], r)[0]
+        assert np.abs(ours - s[10:13])[:2].max() <= 0.02 * np.abs(rolling).max(), (k, ours, s[10:13])
+        if sliding[k] and k > 0:
+            assert np.abs(rolling - s[10:13])[:2].max() > 0.1 * np.abs(rolling).max()
+
+
+@pytest.mark.parametrize("frames_before", [1, 2])
+def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, frames_before):
+    """A rolling sphere bounces off a wall `frames_before` frames before t+q: the wall reverses its velocity, not
+    its spin (its friction brakes the spin and lifts the sphere). Ours replays that frame (1), or fits the
+    velocity before it that lands on the frames after (2): its velocity within 5% and its spin within 10% of the
+    truth at t+q, where the rolling spin of the new velocity is off by more than the spin itself (the thesis's)."""
+    params = composed()
+    v0, r = 1.5, float(params["world"]["radii"][1])
+    states, ball, cam = sliding_sphere(params, v0, 10, x0=0.2, spin=[[0.0, v0 / r, 0.0]])
+    bounce = int(np.argmax(np.diff(states[:, 7]) < -1.0))  # the frame before the one the sphere bounced in
+    q, first = 3, 40  # long after the launch: it rolls
+    t = bounce - q + frames_before  # buffer frames t+1 .. t+q; the bounce after frame t+q-frames_before
+    truth = states[t + q]
+    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
+    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    seen = truth[None, 7:10]
+    spins = {}
+    for estimator in ("ours", "thesis"):
+        d = Deanimator(model, meta, params, cam, 30, "farneback", estimator)
+        velocity, spins[estimator] = d.motion(circles, [ball], seen.copy(), first)
+        if estimator == "ours":
+            assert np.abs(velocity[0, :2] - truth[7:9]).max() < 0.05 * v0, (velocity, truth[7:10])
+    error = {e: np.abs(s[0, :2] - truth[10:12]).max() for e, s in spins.items()}
+    assert error["ours"] < 0.1 * np.abs(truth[10:12]).max(), (spins, truth[10:13])
+    assert error["thesis"] > np.abs(truth[10:12]).max(), (spins, truth[10:13])

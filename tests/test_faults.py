@@ -16,6 +16,7 @@ import signal
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -80,19 +81,23 @@ def kill_when_working(proc: subprocess.Popen, timeout: float = 300) -> bytes:
 @pytest.mark.parametrize("stage", STAGES)
 def test_a_stage_killed_mid_work_leaves_nothing_taken_for_complete(repo, stage):
     def tmps():
-        return {str(p.relative_to(repo)) for p in repo.rglob("*.tmp") if ".dvc" not in p.parts}
+        return {p.relative_to(repo) for p in repo.rglob("*.tmp") if ".dvc" not in p.parts}
 
     before, earlier = outs(repo, stage), tmps()
     files = {p: untimed(json.loads((repo / p).read_text())) if p.endswith(".json") and TIMED.search(
         (repo / p).read_text()) else None for p in before}
-    kill_when_working(start("repro", "--force", "--single-item", stage, cwd=repo))
-    for path in before:
-        assert not (repo / path).exists(), f"{path} exists after {stage} was killed"
-    leftovers = tmps() - earlier
-    assert all(p.removesuffix(".tmp") in before for p in leftovers), leftovers  # only `.tmp` siblings of outs
-    status = dvc("status", stage, cwd=repo)
-    assert status.returncode == 0 and "deleted" in status.stdout, status.stdout  # DVC knows it is not done
-    result = dvc("repro", cwd=repo)
+    try:
+        kill_when_working(start("repro", "--force", "--single-item", stage, cwd=repo))
+        for path in before:
+            assert not (repo / path).exists(), f"{path} exists after {stage} was killed"
+        # only `.tmp` siblings of outs, and what a killed writer left inside them
+        siblings = {Path(f"{path}.tmp") for path in before}
+        leftovers = {str(p) for p in tmps() - earlier if not siblings & {p, *p.parents}}
+        assert not leftovers, leftovers
+        status = dvc("status", stage, cwd=repo)
+        assert status.returncode == 0 and "deleted" in status.stdout, status.stdout  # DVC knows it is not done
+    finally:  # the next test starts from a complete repo even when this one failed
+        result = dvc("repro", cwd=repo)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     after = outs(repo, stage)
     timed = {p for p in before if p in files and files[p] is not None}  # evaluate's metrics: times in them

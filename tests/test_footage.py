@@ -129,7 +129,8 @@ def test_vda_predict_on_a_folder_and_on_a_video(smoke_repo, clip, tmp_path):
     help_text = vda("--help", cwd=smoke_repo).stdout
     assert "predict" in help_text
     out = tmp_path / "out"
-    r = vda("predict", folder, "--setting", "mass", "--start", 5, "--future", 6, "--output", out, cwd=smoke_repo)
+    r = vda("predict", folder, "--setting", "mass", "--start", 5, "--launch", 0, "--future", 6, "--output", out,
+            cwd=smoke_repo)  # the generator's clip: launched without spin in its first frame
     assert r.returncode == 0, r.stderr
     assert "assuming the generator's camera for 128x128 frames" in r.stderr
     state = check_state(out, sim, 5, 3, 0.5)
@@ -175,6 +176,7 @@ def test_vda_predict_refuses_bad_input(smoke_repo, clip, tmp_path):
         ([bad], "frame_3.png: corrupt or unreadable image"),
         ([folder, "--start", 999], "--start: 999 leaves no 3 buffer frames"),
         ([folder, "--q", 1], "--q: needs at least 2 buffer frames"),
+        ([folder, "--launch", 999], "--launch: 999 is not a frame"),
         ([folder, "--camera", smoke_repo / "params.yaml"], "params.yaml: not a camera file"),
         ([folder, "--model", smoke_repo / "params.yaml"], "params.yaml: not a readable checkpoint"),
         ([folder, "--model", smoke_repo / "models/friction/farneback/buffer_flow/model.pt"],

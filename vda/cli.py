@@ -38,6 +38,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--start", type=int, default=0, help="first buffer frame")
     p.add_argument("--future", type=int, default=20, help="frames to predict after the buffer")
     p.add_argument("--fps", type=float, help="the clip's frame rate (default: the video's, else params generate.fps)")
+    p.add_argument("--launch", type=int, help="the frame in which the spheres were launched without spin (0 for the "
+                                            "generator's clips): ours then puts the spin of sliding since; default: "
+                                            "unknown, the spin of rolling")
     p.add_argument("--background", type=Path, help="an image of the empty scene (default: the clip's temporal median)")
     p.add_argument("--all-windows", action="store_true", help="every window of the clip: one row per window and sphere")
     p.add_argument("--no-render", action="store_true", help="write no predicted frames or animation")
@@ -77,6 +80,8 @@ def check_options(args, num_frames: int, q: int) -> None:
         raise ConfigError(f"--fps: must be positive, got {args.fps}")
     if not 0 <= args.start <= num_frames - q:
         raise ConfigError(f"--start: {args.start} leaves no {q} buffer frames in a clip of {num_frames}")
+    if args.launch is not None and not 0 <= args.launch < num_frames:
+        raise ConfigError(f"--launch: {args.launch} is not a frame of a clip of {num_frames}")
 
 
 def predict(args) -> None:
@@ -89,8 +94,8 @@ def predict(args) -> None:
     from pipeline.camera import Camera
     from pipeline.cnn import load_checkpoint
     from pipeline.deanimate import Deanimator, inference_threads
-    from pipeline.footage import (background, crop_for, is_plain_white, load_camera, on_white, predict_windows,
-                                  read_frames, read_image, undistort, video_fps)
+    from pipeline.footage import (background, crop_for, is_plain_white, launched, load_camera, on_white,
+                                  predict_windows, read_frames, read_image, undistort, video_fps)
     from pipeline.errors import ConfigError, DataError
     from pipeline.scene import check_setting
     from stages import paths
@@ -126,13 +131,13 @@ def predict(args) -> None:
             from tqdm import tqdm
 
             rows = []
-            for s, pred in tqdm(predict_windows(dean, frames, q, args.future, starts), total=len(starts),
-                                desc="windows", unit="window", file=sys.stderr):
+            windows = predict_windows(dean, frames, q, args.future, starts, launch=args.launch)
+            for s, pred in tqdm(windows, total=len(starts), desc="windows", unit="window", file=sys.stderr):
                 rows += state_rows(pred, s, q)
             (out / "windows.csv").write_text(csv_text(rows))
             note(f"{len(starts)} windows, {len(rows)} rows: {out.name.removesuffix('.tmp')}/windows.csv")
         s = args.start
-        pred = dean.predict(frames[s:s + q], args.future)
+        pred = dean.predict(frames[s:s + q], args.future, first=launched(s, args.launch))
         state = {"input": str(args.input), "start": s, "q": q, "fps": fps, "setting": args.setting,
                  "model": str(model), "camera": camera.to_json(), "timings_ms":
                  {k: 1000 * v for k, v in pred.timings.items()} | {"total": 1000 * pred.elapsed},
