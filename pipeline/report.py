@@ -280,6 +280,54 @@ def spin_table(params: dict, res, published: dict) -> list[str]:
                                                    for what in ("spin error mean", "median", "slip right"))], rows), ""]
 
 
+def buffer_q_section(params: dict, res, published: dict) -> list[str]:
+    """Label accuracy and position error for each buffer size q, each q a DVC experiment (experiments/buffer_q.py)."""
+    bq = res.buffer_q()
+    if not bq:
+        return []
+    rows = []
+    for s in bq["settings"]:
+        for q in sorted(bq["q"], key=int):
+            for flow, splits in bq["q"][q].get(s, {}).items():
+                for e in ESTIMATORS:
+                    rows.append([s, q, flow, e, *(with_ci(splits[split][key][e], d) for split in SCORED_SPLITS
+                                                  for key, d in (("label_accuracy", 3), ("position.20", 2)))])
+    return ["## The buffer size", "",
+            f"Label accuracy and position error at step 20 (pixels) with 95% intervals for q = {', '.join(sorted(bq['q'], key=int))} "
+            f"buffer frames, val and test: q = {params['buffer']['q']} is this run, each other q a DVC experiment "
+            f"on the same data (`python -m experiments.buffer_q`, measured at {bq['commit']}; "
+            "`dvc exp run -S buffer.q=5` reruns the flow, proposal, train and evaluate stages). "
+            "![buffer size](figures/buffer_q.png)", "",
+            table(["setting", "q", "flow", "estimator", *(f"{what} {split}" for split in SCORED_SPLITS
+                                                        for what in ("label accuracy", "pos 20"))], rows), ""]
+
+
+def buffer_q_figure(bq: dict, path: Path) -> None:
+    """Label accuracy and step-20 position error on the test split against q, ours and the thesis's estimator."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    qs = sorted(bq["q"], key=int)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, key, label in zip(axes, ("label_accuracy", "position.20"), ("label accuracy", "position error at step 20 (px)")):
+        for s in bq["settings"]:
+            for flow in bq["q"][qs[0]][s]:
+                for e, style in zip(ESTIMATORS, ("-", ":")):
+                    rows = [bq["q"][q][s][flow]["test"][key][e] for q in qs]
+                    lo, hi = (np.array([r["ci"][i] for r in rows]) for i in (0, 1))
+                    mid = np.array([r["value"] for r in rows])
+                    ax.errorbar([int(q) for q in qs], mid, yerr=[mid - lo, hi - mid], linestyle=style, marker="o",
+                                capsize=3, label=f"{s} {flow} {e}")
+        ax.set_xlabel("buffer frames q")
+        ax.set_ylabel(label)
+        ax.set_xticks([int(q) for q in qs])
+    axes[1].legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def ablation_table(params: dict, res, published: dict) -> list[str]:
     """Table 5.6."""
     ab, var = params["grid"]["ablation"], params["grid"]["variants"]
@@ -455,6 +503,7 @@ def validation_table(params: dict, res, published: dict) -> list[str]:
 
 TABLES = (header, choices_section, detection_table, proposal_table, reconstruction_table, time_label_table,
           time_breakdown_table, error_table, tail_table, millimetre_table, reference_table, breakdown_table, spin_table,
+          buffer_q_section,
           difference_table, validation_table,
           ablation_table, flow_table)
 

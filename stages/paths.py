@@ -14,6 +14,7 @@ METRICS = Path("metrics")
 REPORTS = Path("reports")
 PUBLISHED = Path("reference/thesis_results.json")  # the thesis's own numbers, copied as data
 CHOICES = Path("experiments/choices.json")  # the val numbers behind the tuned constants (experiments/choices.py)
+BUFFER_Q = Path("experiments/buffer_q.json")  # each buffer size's results, as DVC experiments (experiments/buffer_q.py)
 
 
 def sims(setting: str, split: str | None = None) -> Path:

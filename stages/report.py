@@ -17,7 +17,7 @@ from pipeline.deanimate import Deanimator
 from pipeline.evaluation import REPORT_STEPS
 from pipeline.generate import simulate
 from pipeline.precision import inference_dtype
-from pipeline.report import animation, document, error_figure, qualitative_figure
+from pipeline.report import animation, buffer_q_figure, document, error_figure, qualitative_figure
 from pipeline.spynet import load_checkpoint as load_spynet
 from stages import paths
 from stages.common import stage_args
@@ -42,6 +42,10 @@ class Results:
     def choices(self) -> dict | None:
         """The val-split measurements behind the tuned constants (experiments/choices.py)."""
         return load_json(paths.CHOICES)
+
+    def buffer_q(self) -> dict | None:
+        """Each buffer size's compare.json numbers on friction and mass_friction (experiments/buffer_q.py)."""
+        return load_json(paths.BUFFER_Q)
 
     def training(self, setting, flow, kind=MAIN_INPUT) -> dict | None:
         """DVCLive's summary of a train stage (val_accuracy: the CNN alone on the val split)."""
@@ -79,6 +83,8 @@ def figures(params: dict, res: Results, flow: str, out: Path) -> None:
     """Figs 5.1-5.3 and one animation per setting, our estimator with the grid's first flow method."""
     error_figure(params, res, "position", "position error (px)", out / "position_error.png")
     error_figure(params, res, "velocity", "velocity error (px/frame)", out / "velocity_error.png")
+    if res.buffer_q():
+        buffer_q_figure(res.buffer_q(), out / "buffer_q.png")
     spynet = load_spynet(paths.SPYNET) if flow == "spynet" else None
     panels = {}
     for setting in params["grid"]["settings"]:

@@ -1,0 +1,85 @@
+"""The buffer size: label accuracy and position error for each q, as DVC experiments: experiments/buffer_q.json.
+
+Run after `make run` (its outputs are q = buffer.q, the baseline): `.venv/bin/python -m experiments.buffer_q
+[--q 5 8] [--jobs 1]`. Each other q is one queued experiment, the evaluate stages and what they need:
+
+    dvc exp run --queue -n buffer-q5 -S buffer.q=5 evaluate
+    dvc queue start -j 1
+
+generate and SpyNet's training do not read buffer.q and come back from DVC's cache; flow, proposals, train and
+evaluate run again. The grid stays whole: SpyNet trains on the grid's settings, so a narrower grid would change
+its flows as well as q. The friction and mass_friction cells' compare.json files (val and test, with their 95%
+intervals) are read from each experiment's git ref; the report's "The buffer size" section prints them beside
+the baseline's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import yaml
+
+from pipeline.atomic import write_text
+from stages import paths
+
+OUT = Path("experiments/buffer_q.json")
+SETTINGS = ("friction", "mass_friction")  # where the label needs the motion, so the buffer's length matters
+KEYS = ("label_accuracy", "position.1", "position.20", "velocity.1")
+
+
+def run(*args: str) -> str:
+    result = subprocess.run(args, capture_output=True, text=True)
+    if result.returncode:
+        raise SystemExit(f"error: {' '.join(args)}: {(result.stderr or result.stdout).strip().splitlines()[-1:]}")
+    return result.stdout
+
+
+def cells(read) -> dict:
+    """{setting: {flow: {split: {key: {estimator: {value, ci}}}}}} from read(path) of each compare.json."""
+    flows = yaml.safe_load(Path("params.yaml").read_text())["grid"]["flows"]
+    out = {}
+    for setting in SETTINGS:
+        for flow in flows:
+            for split in ("val", "test"):
+                c = read(paths.evaluation(setting, flow, "buffer_flow", "compare", split=split))
+                out.setdefault(setting, {}).setdefault(flow, {})[split] = {
+                    key: {est: c[key][est] for est in ("ours", "thesis")} for key in KEYS}
+    return out
+
+
+def exp_ref(name: str) -> str:
+    """The git ref DVC keeps an experiment's commit under (refs/exps/../<name>)."""
+    refs = [r for r in run("git", "for-each-ref", "--format=%(refname)", "refs/exps").split() if r.endswith(f"/{name}")]
+    if not refs:
+        raise SystemExit(f"error: experiment {name}: no git ref (did it fail? `dvc queue logs {name}`)")
+    return refs[-1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--q", type=int, nargs="+", default=[5, 8])
+    parser.add_argument("--jobs", type=int, default=1, help="experiments at a time (`dvc queue start -j`)")
+    args = parser.parse_args()
+    base = int(yaml.safe_load(Path("params.yaml").read_text())["buffer"]["q"])
+    names = {q: f"buffer-q{q}" for q in args.q if q != base}
+    for q, name in names.items():
+        run("dvc", "exp", "remove", name) if name in run("dvc", "exp", "list", "--name-only") else None
+        run("dvc", "exp", "run", "--queue", "-n", name, "-S", f"buffer.q={q}", "evaluate")
+    run("dvc", "queue", "start", "-j", str(args.jobs))
+    while any(s in run("dvc", "queue", "status") for s in ("Queued", "Running")):
+        time.sleep(30)
+    result = {"commit": run("git", "rev-parse", "--short", "HEAD").strip(), "settings": list(SETTINGS),
+              "q": {str(base): cells(lambda p: json.loads(Path(p).read_text()))}}
+    for q, name in names.items():
+        ref = exp_ref(name)
+        result["q"][str(q)] = cells(lambda p: json.loads(run("git", "show", f"{ref}:{p}")))
+    write_text(OUT, json.dumps(result, indent=2) + "\n")
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()
