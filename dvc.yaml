@@ -340,6 +340,7 @@ stages:
       - stages/paths.py
       - reference/thesis_results.json
       - experiments/choices.json
+      - experiments/buffer_q.json
       - metrics
       - dvclive
       - models

@@ -1,7 +1,8 @@
 """The buffer size: label accuracy and position error for each q, as DVC experiments: experiments/buffer_q.json.
 
 Run after `make run` (its outputs are q = buffer.q, the baseline): `.venv/bin/python -m experiments.buffer_q
-[--q 5 8] [--jobs 1]`. Each other q is one queued experiment, the evaluate stages and what they need:
+[--q 5 8] [--jobs 1] [--set profile=...]`. Each other q is one queued experiment, the evaluate stages and what
+they need:
 
     dvc exp run --queue -n buffer-q5 -S buffer.q=5 evaluate
     dvc queue start -j 1
@@ -38,9 +39,8 @@ def run(*args: str) -> str:
     return result.stdout
 
 
-def cells(read) -> dict:
+def cells(read, flows: list[str]) -> dict:
     """{setting: {flow: {split: {key: {estimator: {value, ci}}}}}} from read(path) of each compare.json."""
-    flows = yaml.safe_load(Path("params.yaml").read_text())["grid"]["flows"]
     out = {}
     for setting in SETTINGS:
         for flow in flows:
@@ -63,20 +63,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--q", type=int, nargs="+", default=[5, 8])
     parser.add_argument("--jobs", type=int, default=1, help="experiments at a time (`dvc queue start -j`)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="more overrides for every experiment, those the baseline ran with (e.g. profile=paper): "
+                             "DVC composes conf/ with only the overrides given")
     args = parser.parse_args()
-    base = int(yaml.safe_load(Path("params.yaml").read_text())["buffer"]["q"])
+    params = yaml.safe_load(Path("params.yaml").read_text())
+    base = int(params["buffer"]["q"])
     names = {q: f"buffer-q{q}" for q in args.q if q != base}
     for q, name in names.items():
         run("dvc", "exp", "remove", name) if name in run("dvc", "exp", "list", "--name-only") else None
-        run("dvc", "exp", "run", "--queue", "-n", name, "-S", f"buffer.q={q}", "evaluate")
+        sets = [arg for kv in [*args.set, f"buffer.q={q}"] for arg in ("-S", kv)]
+        run("dvc", "exp", "run", "--queue", "-n", name, *sets, "evaluate")
     run("dvc", "queue", "start", "-j", str(args.jobs))
     while any(s in run("dvc", "queue", "status") for s in ("Queued", "Running")):
         time.sleep(30)
     result = {"commit": run("git", "rev-parse", "--short", "HEAD").strip(), "settings": list(SETTINGS),
-              "q": {str(base): cells(lambda p: json.loads(Path(p).read_text()))}}
+              "q": {str(base): cells(lambda p: json.loads(Path(p).read_text()), params["grid"]["flows"])}}
     for q, name in names.items():
         ref = exp_ref(name)
-        result["q"][str(q)] = cells(lambda p: json.loads(run("git", "show", f"{ref}:{p}")))
+        ran = yaml.safe_load(run("git", "show", f"{ref}:params.yaml"))
+        if {**ran, "buffer": {**ran["buffer"], "q": base}} != params:  # q alone may differ from the baseline
+            raise SystemExit(f"error: experiment {name}: its params differ from params.yaml's in more than buffer.q "
+                             "(pass the overrides the baseline ran with: --set KEY=VALUE)")
+        result["q"][str(q)] = cells(lambda p: json.loads(run("git", "show", f"{ref}:{p}")), params["grid"]["flows"])
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")
 

@@ -145,6 +145,13 @@ def renderer_calibration(camera: Camera, world: dict, fps: int, segments: int) -
     return float(np.mean(ratios)), np.concatenate(colours).mean(axis=0) / CALIBRATION_GREY
 
 
+def check_spin(spin: str) -> str:
+    """evaluate.spin, refused in one line unless it names one of SPINS."""
+    if spin not in SPINS:
+        raise ConfigError(f"evaluate.spin: expected one of {', '.join(SPINS)}, got {spin!r}")
+    return spin
+
+
 class Deanimator:
     def __init__(self, cnn, meta: dict, params: dict, camera: Camera, fps: int, flow: str, estimator: str,
                  spynet=None):
@@ -158,9 +165,8 @@ class Deanimator:
         self.boxes = spynet is not None and precision == "float32"
         self.camera, self.fps, self.flow, self.estimator = camera, fps, flow, estimator
         self.world = params["world"]
-        self.spin = params["evaluate"]["spin"] if estimator == "ours" else "rolling"  # the thesis's assumption
-        if self.spin not in SPINS:
-            raise ConfigError(f"evaluate.spin: expected one of {', '.join(SPINS)}, got {self.spin!r}")
+        # the thesis's estimator: the rolling spin on every sphere, its assumption
+        self.spin = check_spin(params["evaluate"]["spin"]) if estimator == "ours" else "rolling"
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
                        if estimator == "ours" else None)  # the physics our velocity and labels know
         # ours: the sphere's own radius and colour, not its rendered silhouette's and shading's (the thesis: as seen)

@@ -292,12 +292,19 @@ def buffer_q_section(params: dict, res, published: dict) -> list[str]:
                 for e in ESTIMATORS:
                     rows.append([s, q, flow, e, *(with_ci(splits[split][key][e], d) for split in SCORED_SPLITS
                                                   for key, d in (("label_accuracy", 3), ("position.20", 2)))])
+    qs = sorted(bq["q"], key=int)
+    val = {q: np.mean([splits["val"]["position.20"]["ours"]["value"] for s in bq["settings"]
+                       for splits in bq["q"][q][s].values()]) for q in qs}
+    best = min(qs, key=val.get)
     return ["## The buffer size", "",
-            f"Label accuracy and position error at step 20 (pixels) with 95% intervals for q = {', '.join(sorted(bq['q'], key=int))} "
+            f"Label accuracy and position error at step 20 (pixels) with 95% intervals for q = {', '.join(qs)} "
             f"buffer frames, val and test: q = {params['buffer']['q']} is this run, each other q a DVC experiment "
             f"on the same data (`python -m experiments.buffer_q`, measured at {bq['commit']}; "
             "`dvc exp run -S buffer.q=5` reruns the flow, proposal, train and evaluate stages). "
-            "![buffer size](figures/buffer_q.png)", "",
+            f"On val, ours' step-20 error averaged over these cells is lowest at q = {best} "
+            f"({', '.join(f'q = {q}: {val[q]:.2f} px' for q in qs)}); q = {params['buffer']['q']} stays the default "
+            "because it is the thesis's buffer, so the tables above compare with the published ones. "
+            "The figure draws the test split. ![buffer size](figures/buffer_q.png)", "",
             table(["setting", "q", "flow", "estimator", *(f"{what} {split}" for split in SCORED_SPLITS
                                                         for what in ("label accuracy", "pos 20"))], rows), ""]
 

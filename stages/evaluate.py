@@ -20,8 +20,8 @@ from pipeline.camera import Camera
 from pipeline.cnn import load_checkpoint
 from pipeline.config import positive
 from pipeline.dataset import load_info, load_simulation, sim_dirs
-from pipeline.deanimate import ESTIMATORS, SPINS, Deanimator, inference_threads
-from pipeline.errors import ConfigError, DataError
+from pipeline.deanimate import ESTIMATORS, Deanimator, check_spin, inference_threads
+from pipeline.errors import DataError
 from pipeline.evaluation import Score, bootstrap, score_window, timed_predictions, timing
 from pipeline.precision import inference_dtype
 from pipeline.scene import SCORED_SPLITS, check_setting
@@ -139,8 +139,7 @@ def headline(metrics: dict[str, dict]) -> dict:
 def check(params: dict) -> None:
     for key in ("evaluate.timed_windows", "evaluate.bootstrap"):
         positive(params, key, int)
-    if params["evaluate"]["spin"] not in SPINS:
-        raise ConfigError(f"evaluate.spin: expected one of {', '.join(SPINS)}, got {params['evaluate']['spin']!r}")
+    check_spin(params["evaluate"]["spin"])  # before any work
 
 
 def main(argv: list[str]) -> None:

@@ -75,6 +75,15 @@ def test_impossible_params_are_refused_by_the_generate_stage(smoke_params, tmp_p
     assert not list(tmp_path.glob("mass*"))
 
 
+def test_an_unknown_spin_is_refused_before_any_work(smoke_params, tmp_path):
+    params = copy.deepcopy(smoke_params)
+    params["evaluate"]["spin"] = "sideways"
+    r = run_stage("evaluate", "--setting", "mass", "--flow", "farneback", "--input", "buffer_flow", "--params",
+                  str(write_params(tmp_path / "params.yaml", params)), cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "error: evaluate.spin: expected one of rolling, launch, got 'sideways'"
+
+
 def test_unknown_setting(smoke_params, tmp_path):
     r = run_stage("generate", "--setting", "weight", "--params",
                   str(write_params(tmp_path / "params.yaml", smoke_params)), cwd=tmp_path)

@@ -71,10 +71,16 @@ def kill_when_working(proc: subprocess.Popen, timeout: float = 300) -> bytes:
                 working.set()
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
-    assert working.wait(timeout), f"never got to work:\n{bytes(seen[-3000:]).decode(errors='replace')}"
-    os.killpg(proc.pid, signal.SIGKILL)
+    deadline = time.monotonic() + timeout
+    while not working.wait(1) and reader.is_alive() and time.monotonic() < deadline:
+        pass  # a stage that fails before its work ends the wait at once, not after the timeout
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # the whole group: DVC, the stage and its workers
+    except ProcessLookupError:  # all of it had exited already
+        pass
     proc.wait()
     reader.join(5)
+    assert working.is_set(), f"never got to work:\n{bytes(seen[-3000:]).decode(errors='replace')}"
     return bytes(seen)
 
 
