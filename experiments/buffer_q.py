@@ -71,7 +71,8 @@ def main() -> None:
     base = int(params["buffer"]["q"])
     names = {q: f"buffer-q{q}" for q in args.q if q != base}
     for q, name in names.items():
-        run("dvc", "exp", "remove", name) if name in run("dvc", "exp", "list", "--name-only") else None
+        if name in run("dvc", "exp", "list", "--name-only").split():  # a rerun replaces it
+            run("dvc", "exp", "remove", name)
         sets = [arg for kv in [*args.set, f"buffer.q={q}"] for arg in ("-S", kv)]
         run("dvc", "exp", "run", "--queue", "-n", name, *sets, "evaluate")
     run("dvc", "queue", "start", "-j", str(args.jobs))

@@ -284,7 +284,7 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
             spin, spin_true = pred.states[0, k, 10:12], true[g, 10:12]
             score.spin_errors += np.linalg.norm(spin - spin_true, axis=1).tolist()
             slips = contact_speed(pred.states[0, k], radii[g]) > SLIP_SPEED
-            score.slip_hits += (slips == (contact_speed(true[g], radii[g]) > SLIP_SPEED)).tolist()
+            score.slip_hits += (slips == tags["slipping"][g]).tolist()  # the truth: `conditions`' tag at t+q
         score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
         predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
         relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b for i, b in enumerate(sim.balls)]

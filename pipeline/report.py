@@ -285,14 +285,14 @@ def buffer_q_section(params: dict, res, published: dict) -> list[str]:
     bq = res.buffer_q()
     if not bq:
         return []
+    qs = sorted(bq["q"], key=int)
     rows = []
     for s in bq["settings"]:
-        for q in sorted(bq["q"], key=int):
+        for q in qs:
             for flow, splits in bq["q"][q].get(s, {}).items():
                 for e in ESTIMATORS:
                     rows.append([s, q, flow, e, *(with_ci(splits[split][key][e], d) for split in SCORED_SPLITS
                                                   for key, d in (("label_accuracy", 3), ("position.20", 2)))])
-    qs = sorted(bq["q"], key=int)
     val = {q: np.mean([splits["val"]["position.20"]["ours"]["value"] for s in bq["settings"]
                        for splits in bq["q"][q][s].values()]) for q in qs}
     best = min(qs, key=val.get)

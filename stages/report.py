@@ -83,8 +83,9 @@ def figures(params: dict, res: Results, flow: str, out: Path) -> None:
     """Figs 5.1-5.3 and one animation per setting, our estimator with the grid's first flow method."""
     error_figure(params, res, "position", "position error (px)", out / "position_error.png")
     error_figure(params, res, "velocity", "velocity error (px/frame)", out / "velocity_error.png")
-    if res.buffer_q():
-        buffer_q_figure(res.buffer_q(), out / "buffer_q.png")
+    bq = res.buffer_q()
+    if bq:
+        buffer_q_figure(bq, out / "buffer_q.png")
     spynet = load_spynet(paths.SPYNET) if flow == "spynet" else None
     panels = {}
     for setting in params["grid"]["settings"]:
