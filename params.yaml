@@ -142,7 +142,11 @@ evaluate:
   precision: float32
   timed_windows: 24
   bootstrap: 2000
+  detector: ours
+  velocity: buffer
+  labels: evidence
   spin: launch
+  fit: buffer
   calibrate: true
 cpu:
   isa: avx2

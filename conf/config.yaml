@@ -93,8 +93,14 @@ evaluate:
   precision: float32    # the CNN and SpyNet at test time; bfloat16 (faster, needs cpu.isa: native and AVX512-BF16 or AMX)
   timed_windows: 24     # test windows timed apart, on an otherwise idle machine (the scoring runs in parallel)
   bootstrap: 2000       # resamples of whole simulations for every 95% interval
+  # Our estimator's parts (pipeline/deanimate.py PARTS), each switchable for an ablation: ours, or the thesis's
+  # (the report's "What each part of ours buys", on val: experiments/choices.json "ablation").
+  detector: ours        # our detector, tracked through every buffer frame; thesis: SimpleBlobDetector, flow backtracking
+  velocity: buffer      # from the buffer centres and the world's frictions (pipeline/motion.py); flow: at the centre
+  labels: evidence      # the CNN weighed by how each label explains motion, size and colour; cnn: the CNN's own
   spin: launch          # ours' spin at t+q: slid since the clip's first frame, launched without spin (as generate's
                         # initial_spin: zero), carried through a collision in the buffer; rolling: the thesis's
+  fit: buffer           # radius, colour and a rolling sphere's centre at t+q from every buffer frame; last: t+q's alone
   calibrate: true       # ours: divide out what the renderer does to a sphere's radius and colour (pipeline/deanimate.py;
                         # on val: reconstruction MSE 0.0013-0.0014 -> 0.0003-0.0004, experiments/choices.json)
 

@@ -26,6 +26,7 @@ from pipeline.atomic import write_text  # noqa: E402
 from pipeline.cnn import load_checkpoint  # noqa: E402
 from pipeline.cnn_inputs import MAIN_INPUT, flow_channels  # noqa: E402
 from pipeline.dataset import load_info, load_simulation, sim_dirs  # noqa: E402
+from pipeline.deanimate import PARTS  # noqa: E402
 from pipeline.evaluation import contact_speed  # noqa: E402
 from pipeline.motion import COLLISION  # noqa: E402
 from pipeline.scene import label_table  # noqa: E402
@@ -246,7 +247,32 @@ def spin_choice(params: dict, settings) -> dict:
     return out
 
 
-ONLY = {"calibrate": calibration, "spin": spin_choice}  # the choices `--only` measures again
+def ablation(params: dict, settings) -> dict:
+    """Ours on the val windows (farneback) as configured, and with each of its parts (pipeline.deanimate.PARTS)
+    the thesis's in turn: label accuracy, detection mIoU, position error at steps 1 and 20, velocity error at
+    step 1, reconstruction MSE, each setting; the thesis's estimator (every part its own) beside them."""
+    from stages.evaluate import evaluate_split
+
+    def row(m: dict) -> dict:
+        return {"label_accuracy": m["label_accuracy"], "miou": m["detection"]["miou"],
+                "position_1": m["position_error"]["1"]["mean"], "position_20": m["position_error"]["20"]["mean"],
+                "velocity_1": m["velocity_error"]["1"]["mean"], "recon_mse": m["recon_mse"]}
+
+    out = {}
+    for setting in settings:
+        out[setting] = {}
+        for part in ["ours", *PARTS]:
+            p = copy.deepcopy(params)
+            if part != "ours":
+                p["evaluate"][part] = PARTS[part][1]
+            scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            out[setting][part] = {**row(scores["ours"].metrics(mm)), **({"value": p["evaluate"][part]} if part in PARTS else {})}
+            if part == "ours":
+                out[setting]["thesis"] = row(scores["thesis"].metrics(mm))
+    return out
+
+
+ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation}  # the choices `--only` measures again
 
 
 def commit() -> str:
@@ -261,7 +287,8 @@ def main() -> None:
     only = parser.parse_args().only
     if only:  # one key of the committed file, with the commit it was measured at
         result = json.loads(OUT.read_text())
-        result[only] = {"commit": commit(), "settings": ONLY[only](PARAMS, PARAMS["grid"]["settings"])}
+        result[only] = {"commit": commit(), "settings": ONLY[only](PARAMS, PARAMS["grid"]["settings"]),
+                        **({"parts": list(PARTS)} if only == "ablation" else {})}
         write_text(OUT, json.dumps(result, indent=2) + "\n")
         print(f"wrote {OUT}")
         return
@@ -289,6 +316,7 @@ def main() -> None:
             "iterations x2": {"iterations": [2 * int(i) for i in params["flow"]["spynet"]["train"]["iterations"]]}}),
         "calibrate": {"commit": commit(), "settings": calibration(params, settings)},
         "spin": {"commit": commit(), "settings": spin_choice(params, settings)},
+        "ablation": {"commit": commit(), "parts": list(PARTS), "settings": ablation(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

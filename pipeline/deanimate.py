@@ -36,11 +36,18 @@ from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import for_inference
-from pipeline.motion import REPLAY_AGREEMENT, Replay, buffer_motion
+from pipeline.motion import REPLAY_AGREEMENT, Replay, buffer_motion, fitted_centre
 from pipeline.proposals import mean_colour, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
-SPINS = ("rolling", "launch")
+# The parts of our estimator, each switchable in `evaluate` (an ablation): ours' choice first, the thesis's second.
+PARTS = {"detector": ("ours", "thesis"),   # our detector and tracking, or SimpleBlobDetector and flow backtracking
+         "velocity": ("buffer", "flow"),   # pipeline.motion.our_velocity, or the backward flow at the centre
+         "labels": ("evidence", "cnn"),    # the CNN weighed by pipeline.evidence, or the CNN's own label
+         "spin": ("launch", "rolling"),    # Deanimator.motion, or the rolling spin
+         "fit": ("buffer", "last"),        # radius, colour and a rolling centre from every buffer frame, or t+q's
+         "calibrate": (True, False)}       # renderer_calibration divided out, or the radius and colour as seen
+SPINS = PARTS["spin"]
 
 
 def launch_spin(velocities: np.ndarray, radii: np.ndarray, elapsed: float, sliding: float) -> np.ndarray:
@@ -145,11 +152,16 @@ def renderer_calibration(camera: Camera, world: dict, fps: int, segments: int) -
     return float(np.mean(ratios)), np.concatenate(colours).mean(axis=0) / CALIBRATION_GREY
 
 
-def check_spin(spin: str) -> str:
-    """evaluate.spin, refused in one line unless it names one of SPINS."""
-    if spin not in SPINS:
-        raise ConfigError(f"evaluate.spin: expected one of {', '.join(SPINS)}, got {spin!r}")
-    return spin
+def estimator_parts(estimator: str, evaluate: dict) -> dict:
+    """{part: choice} of an estimator: ours' from `evaluate` (each refused in one line unless PARTS offers it),
+    the thesis's its own."""
+    if estimator != "ours":
+        return {part: choices[1] for part, choices in PARTS.items()}
+    for part, choices in PARTS.items():
+        if part not in evaluate or evaluate[part] not in choices:
+            got = repr(evaluate[part]) if part in evaluate else "nothing"
+            raise ConfigError(f"evaluate.{part}: expected one of {', '.join(map(str, choices))}, got {got}")
+    return {part: evaluate[part] for part in PARTS}
 
 
 class Deanimator:
@@ -165,13 +177,13 @@ class Deanimator:
         self.boxes = spynet is not None and precision == "float32"
         self.camera, self.fps, self.flow, self.estimator = camera, fps, flow, estimator
         self.world = params["world"]
-        # the thesis's estimator: the rolling spin on every sphere, its assumption
-        self.spin = check_spin(params["evaluate"]["spin"]) if estimator == "ours" else "rolling"
+        self.parts = estimator_parts(estimator, params["evaluate"])
+        self.spin = self.parts["spin"]
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
-                       if estimator == "ours" else None)  # the physics our velocity and labels know
+                       if estimator == "ours" else None)  # the physics our velocity, labels and spin know
         # ours: the sphere's own radius and colour, not its rendered silhouette's and shading's (the thesis: as seen)
         self.calibration = (renderer_calibration(camera, self.world, fps, int(params["camera"]["sphere_segments"]))
-                            if estimator == "ours" and params["evaluate"]["calibrate"] else None)
+                            if self.parts["calibrate"] else None)
 
     def balls(self, labels: np.ndarray, radii_m: np.ndarray, colours: np.ndarray) -> list[Ball]:
         table = self.meta["labels"]
@@ -208,7 +220,7 @@ class Deanimator:
         """The estimator's labels (N,) and their probabilities (N, labels) from the CNN's probabilities, the
         buffer circles (q, N, 3) and the colours (N, 3): the thesis's takes the CNN's; ours weighs each label
         by how well its intrinsics explain the motion, the size and the colour (pipeline.evidence)."""
-        if self.replay is None:
+        if self.parts["labels"] == "cnn":
             return probs.argmax(1), probs
         weights = probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera)
         return weights.argmax(1), weights / np.maximum(weights.sum(1, keepdims=True), 1e-300)
@@ -357,24 +369,25 @@ class Deanimator:
         timings = {}
         start = time.perf_counter()
         # Only the flows this estimator reads: the CNN's forward flows (none for the buffer-only input), and
-        # the backward flows of the thesis's backtracking (ours follows its detections).
-        pairs = list(range(q - 1))
+        # the backward flows of the thesis's backtracking or flow velocity (ours follows its detections).
+        parts, pairs = self.parts, list(range(q - 1))
+        backward = parts["detector"] == "thesis" or parts["velocity"] == "flow"
         if known is None:
             flows = start_flows(frames, self.flow, self.params["flow"], self.spynet,
                                 forward=pairs if self.meta["kind"] != "buffer" else [],
-                                backward=pairs if self.estimator == "thesis" else [])
-        elif self.estimator == "ours":
+                                backward=pairs if backward else [])
+        elif not backward:
             flows = lambda boxes=None: (dict(enumerate(known[0])), {})  # noqa: E731
         else:
-            raise ValueError("Deanimator.predict: known flows and detections are ours' alone")
+            raise ValueError("Deanimator.predict: known flows and detections are our detector's alone")
 
         def propose(backward):
             began = time.perf_counter()
-            out = window_proposals(dict(enumerate(frames)), backward, -1, q, self.estimator, self.replay, self.camera,
-                                   None if known is None else known[1])
+            out = window_proposals(dict(enumerate(frames)), backward, -1, q, parts["detector"], self.replay,
+                                   self.camera, None if known is None else known[1], parts["fit"] == "buffer")
             return out, time.perf_counter() - began
 
-        if self.estimator == "thesis":  # its backtracking reads the backward flows
+        if backward:  # the thesis's backtracking and flow velocity read the backward flows
             forward, backward = flows()
             timings["flow"] = time.perf_counter() - start
             proposals, timings["detection"] = propose(backward)
@@ -383,7 +396,7 @@ class Deanimator:
             forward, _ = flows(flow_boxes(proposals[0], *frames[0].shape[:2]) if self.boxes else None)
             timings["flow"] = time.perf_counter() - start
         circles, colours, v_ours, v_flow = proposals
-        return {"circles": circles, "colours": colours, "velocity_px": v_ours if self.estimator == "ours" else v_flow,
+        return {"circles": circles, "colours": colours, "velocity_px": v_ours if parts["velocity"] == "buffer" else v_flow,
                 "forward": [forward[i] for i in sorted(forward)], "timings": timings,
                 "elapsed": time.perf_counter() - start}
 
@@ -400,13 +413,17 @@ class Deanimator:
         timings["cnn"] = time.perf_counter() - began
 
         began = time.perf_counter()
-        last = circles[-1]
+        if self.parts["fit"] == "buffer":  # the state's circle at t+q; the buffer's centres stay as seen
+            last = np.column_stack([fitted_centre(circles[..., :2], circles[-1, :, 2], self.replay), circles[-1, :, 2]])
+        else:
+            last = circles[-1]
         radii = self.camera.sphere_radius_m(last[:, 2])
         positions = self.camera.sphere_centre(last[:, :2], radii)
         velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)
         balls = self.balls(labels, radii, colours)
         states, _ = self.rollout(balls, positions, *self.motion(circles, balls, velocities, first), steps)
         timings["physics"] = time.perf_counter() - began
+        circles = np.concatenate([circles[:-1], last[None]])
         return Prediction(circles, colours, velocity_px, labels, cnn_labels, posterior, balls, states,
                           {k: timings[k] for k in ("flow", "detection", "cnn", "physics")},
                           time.perf_counter() - start)

@@ -69,6 +69,31 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     return v
 
 
+def fitted_centre(centres: np.ndarray, radii_px: np.ndarray, replay) -> np.ndarray:
+    """(N, 2) the centre at t+q fitted over every buffer frame (centres (q, N, 2); radii (N,)) where the whole
+    buffer rolls:
+    the least-squares line through the centres once the rolling deceleration our velocity picks is added back
+    (c(s) + a s^2 / 2 along the motion is linear in s, the frames before t+q). Elsewhere (sliding, a collision,
+    q < 3) the last centre: a sliding sphere's quadratic passes through its three centres. A line through q
+    centres has ~(1 - 1/q)^(1/2) the error of the last one alone; on val it raised ours' detection mIoU at
+    t+q with the buffer's radius (`window_proposals(fit=True)`; experiments/choices.json, "ablation")."""
+    q = len(centres)
+    out = centres[-1].copy()
+    if q < 3 or not centres.shape[1]:
+        return out
+    second = np.abs(centres[2:] - 2 * centres[1:-1] + centres[:-2]).max(axis=(0, 2))  # (N,) the buffer's largest
+    m = buffer_motion(centres)
+    decel = replay.rolling_decelerations(radii_px)
+    rolling = replay.rolling(second, decel)
+    a = decel[np.arange(len(decel)), np.abs(decel - m.seen[:, None]).argmin(axis=1)]
+    s = np.arange(q) - (q - 1.0)  # frames before t+q
+    straight = centres + 0.5 * a[None, :, None] * s[:, None, None] ** 2 * m.along[None]
+    design = np.column_stack([np.ones(q), s])
+    fit = np.linalg.lstsq(design, straight.reshape(q, -1), rcond=None)[0][0].reshape(-1, 2)
+    out[rolling] = fit[rolling]
+    return out
+
+
 class Replay:
     """What our velocity knows of the world's physics (set `radii_px` per window).
 

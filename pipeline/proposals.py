@@ -77,17 +77,18 @@ def same_size(radii_a: np.ndarray, radii_b: np.ndarray) -> np.ndarray:
 
 
 def associate(points: np.ndarray, radii: np.ndarray, detections: np.ndarray, gate: float) -> np.ndarray:
-    """Each predicted point -> the detection of the same size nearest to it (greedy, one-to-one).
+    """Each predicted point (N, 2) -> the detection of the same size nearest to it (greedy, one-to-one), as
+    (N, 3) circles.
 
-    A point with no detection of its size within `gate` pixels keeps its prediction
+    A point with no detection of its size within `gate` pixels keeps its prediction, with a nan radius
     (a sphere hidden or merged in that frame).
     """
-    out = points.copy()
+    out = np.column_stack([points, np.full(len(points), np.nan)])
     if len(detections) == 0 or len(points) == 0:
         return out
     d = np.hypot(*(points[:, None, :] - detections[None, :, :2]).transpose(2, 0, 1))
     for i, j in greedy_pairs(np.where(same_size(radii, detections[:, 2]) & (d <= gate), d, np.inf)):
-        out[i] = detections[j, :2]
+        out[i] = detections[j]
     return out
 
 
@@ -97,10 +98,10 @@ def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float)
     found (N, 3) at t+q; earlier: the detections at t+q-1 and t+q-2. A chain of same-size
     detections within `gate` of each other costs its second difference |c - 2 d1 + d2|:
     motion is nearly uniform over two frames, so the right chain costs the least even when
-    spheres of one size pass close by. Returns (N, 2) centres at t+q-1, nan where no chain.
+    spheres of one size pass close by. Returns (N, 3) the circles at t+q-1, nan where no chain.
     """
     d1, d2 = earlier
-    out = np.full((len(found), 2), np.nan)
+    out = np.full((len(found), 3), np.nan)
     if len(found) == 0 or len(d1) == 0 or len(d2) == 0:
         return out
     near = lambda a, b: np.hypot(*(a[:, None, :2] - b[None, :, :2]).transpose(2, 0, 1)) <= gate  # noqa: E731
@@ -108,28 +109,30 @@ def chain_last_frames(found: np.ndarray, earlier: list[np.ndarray], gate: float)
     ok = link(found, d1)[:, :, None] & link(d1, d2)[None]
     second = np.linalg.norm(found[:, None, None, :2] - 2 * d1[None, :, None, :2] + d2[None, None, :, :2], axis=-1)
     for i, j in greedy_pairs(np.where(ok, second, np.inf).min(axis=2)):  # cost (N, len(d1))
-        out[i] = d1[j, :2]
+        out[i] = d1[j]
     return out
 
 
 def backtrack_ours(found: np.ndarray, frames: dict, t: int, q: int, gate: float, known: dict | None = None) -> np.ndarray:
-    """Centres (q, N, 2) in frames t+1..t+q of the spheres found at t+q (N, 3), through our detections
-    (those `known` already, by frame index, are not detected again)."""
+    """Circles (q, N, 3) in frames t+1..t+q of the spheres found at t+q (N, 3), through our detections
+    (those `known` already, by frame index, are not detected again): each frame's own detection, or where
+    a sphere has none there, the centre predicted with a nan radius."""
     n = len(found)
-    centres = np.zeros((q, n, 2))
-    centres[-1] = found[:, :2]
+    circles = np.zeros((q, n, 3))
+    circles[-1] = found
     known = known or {}
     detections = {a: known[a] if a in known else detect(frames[a]) for a in range(t + 1, t + q)}
     for k in range(q - 2, -1, -1):  # frame t+1+k
         a = t + 1 + k
+        centres = circles[..., :2]
         if k == q - 2:  # one later centre known: the detection chain that moves most uniformly
             chained = chain_last_frames(found, [detections[a], detections[a - 1]], gate) if q >= 3 else \
-                np.full((n, 2), np.nan)
+                np.full((n, 3), np.nan)
             still = associate(centres[k + 1], found[:, 2], detections[a], gate)  # fallback: nearest
-            centres[k] = np.where(np.isnan(chained), still, chained)
+            circles[k] = np.where(np.isnan(chained[:, :1]), still, chained)
         else:  # two later centres known: constant velocity predicts, the nearest detection corrects
-            centres[k] = associate(2 * centres[k + 1] - centres[k + 2], found[:, 2], detections[a], gate)
-    return centres
+            circles[k] = associate(2 * centres[k + 1] - centres[k + 2], found[:, 2], detections[a], gate)
+    return circles
 
 
 def backtrack_thesis(found: np.ndarray, backward: dict, t: int, q: int) -> np.ndarray:
@@ -154,7 +157,7 @@ def sphere_circles(rgb: np.ndarray, found: np.ndarray, camera) -> np.ndarray:
 
 
 def window_proposals(frames: dict, backward: dict, t: int, q: int, detector: str, replay: Replay | None = None,
-                     camera=None, known: dict | None = None):
+                     camera=None, known: dict | None = None, fit: bool = False):
     """Proposals of one window: circles (q, N, 3) for frames t+1..t+q, colours (N, 3), velocities.
 
     frames: frame index -> RGB uint8; backward: a -> flow (a+1 -> a) float32 (H, W, 2), the
@@ -163,6 +166,8 @@ def window_proposals(frames: dict, backward: dict, t: int, q: int, detector: str
     camera: where perspective shows (`Camera.wide`), the silhouettes at t+q give each sphere's circle
     (`sphere_circles`), and the buffer centres move by the same shift (it varies by ~0.001 px per px).
     known: frame index -> our detections there, already made (ours).
+    fit (our detector): each sphere's radius and colour from every buffer frame it was detected in (the mean),
+    not from t+q alone; without it (the proposals stage, the CNN's training) the radius at t+q in every frame.
     """
     last = t + q
     known = known or {}
@@ -170,14 +175,27 @@ def window_proposals(frames: dict, backward: dict, t: int, q: int, detector: str
         detect_thesis(frames[last])
     n = len(found)
     gate = 0.15 * max(frames[last].shape[:2])  # ~ the fastest start speed's displacement per frame
-    centres = backtrack_ours(found, frames, t, q, gate, known) if detector == "ours" else \
-        backtrack_thesis(found, backward, t, q)
+    if detector == "ours":
+        tracked = backtrack_ours(found, frames, t, q, gate, known)
+        centres = tracked[..., :2]
+    else:
+        centres = backtrack_thesis(found, backward, t, q)
+    fit = fit and detector == "ours" and n > 0
+    if fit:  # every frame's silhouette: where a sphere was not detected, nothing
+        seen_in = ~np.isnan(tracked[..., 2])  # (q, N); t+q always
+        inside = [np.where(seen_in[k][:, None], tracked[k], found) for k in range(q)]
+        colours = sum(np.where(seen_in[k][:, None], mean_colour(frames[t + 1 + k], inside[k]), 0.0)
+                      for k in range(q)) / seen_in.sum(axis=0)[:, None]
+        radius = np.nanmean(tracked[..., 2], axis=0)
     if camera is not None and camera.wide and n:
         seen, found = found, sphere_circles(frames[last], found, camera)
         centres = centres + (found[:, :2] - seen[:, :2])[None]
+    elif fit:  # (a wide camera's silhouettes change size across the frame: its radius is t+q's sphere's)
+        found = np.column_stack([found[:, :2], radius])
+    if not fit:
+        colours = mean_colour(frames[last], found)
     radii = np.broadcast_to(found[:, 2], (q, n))
     circles = np.concatenate([centres, radii[..., None]], axis=-1)
-    colours = mean_colour(frames[last], found)
     if not n:
         v_flow = np.zeros((0, 2))
     elif last - 1 in backward:

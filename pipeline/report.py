@@ -280,6 +280,36 @@ def spin_table(params: dict, res, published: dict) -> list[str]:
                                                    for what in ("spin error mean", "median", "slip right"))], rows), ""]
 
 
+ABLATED = (("label acc", "label_accuracy", 3), ("mIoU", "miou", 4), ("pos 1", "position_1", 3),
+           ("pos 20", "position_20", 2), ("vel 1", "velocity_1", 3), ("recon MSE", "recon_mse", 5))
+
+
+def parts_section(params: dict, res, published: dict) -> list[str]:
+    """Ours on val as configured and with each part (pipeline.deanimate.PARTS) the thesis's in turn
+    (experiments/choices.json "ablation"), the thesis's estimator beside: what each part buys."""
+    ab = (res.choices() or {}).get("ablation")
+    if not ab:
+        return []
+    ev = params["evaluate"]
+    rows, means = [], {}
+    for s, variants in ab["settings"].items():
+        for name, m in variants.items():
+            label = {"ours": "ours as configured", "thesis": "the thesis's estimator"}.get(name) or \
+                f"ours, `{name}: {m['value']}`"
+            rows.append([s, label, *(fmt(m[key], d) for _, key, d in ABLATED)])
+            means.setdefault(name, []).append(m["position_20"])
+    worst = max((n for n in means if n not in ("ours", "thesis")), key=lambda n: np.mean(means[n]))
+    return ["## What each part of ours buys (val)", "",
+            "Ours on the val windows (farneback) as configured, then with one part at a time switched to the "
+            "thesis's (`dvc exp run -S evaluate.<part>=<value>` runs the same on the whole grid; "
+            f"`python -m experiments.choices --only ablation`, measured at {ab['commit']}). The configured parts: "
+            + ", ".join(f"`{k}: {ev[k]}`" for k in ab.get("parts", [])) + ". "
+            f"Averaged over the settings, ours' step-20 error on val is {np.mean(means['ours']):.2f} px as configured; "
+            f"the part whose loss costs most there is `{worst}` ({np.mean(means[worst]):.2f} px without it). "
+            "The test split was scored once, as configured: the tables above.", "",
+            table(["setting", "estimator", *(name for name, _, _ in ABLATED)], rows), ""]
+
+
 def buffer_q_section(params: dict, res, published: dict) -> list[str]:
     """Label accuracy and position error for each buffer size q, each q a DVC experiment (experiments/buffer_q.py)."""
     bq = res.buffer_q()
@@ -510,7 +540,7 @@ def validation_table(params: dict, res, published: dict) -> list[str]:
 
 TABLES = (header, choices_section, detection_table, proposal_table, reconstruction_table, time_label_table,
           time_breakdown_table, error_table, tail_table, millimetre_table, reference_table, breakdown_table, spin_table,
-          buffer_q_section,
+          parts_section, buffer_q_section,
           difference_table, validation_table,
           ablation_table, flow_table)
 

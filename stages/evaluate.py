@@ -20,7 +20,7 @@ from pipeline.camera import Camera
 from pipeline.cnn import load_checkpoint
 from pipeline.config import positive
 from pipeline.dataset import load_info, load_simulation, sim_dirs
-from pipeline.deanimate import ESTIMATORS, Deanimator, check_spin, inference_threads
+from pipeline.deanimate import ESTIMATORS, Deanimator, estimator_parts, inference_threads
 from pipeline.errors import DataError
 from pipeline.evaluation import Score, bootstrap, score_window, timed_predictions, timing
 from pipeline.precision import inference_dtype
@@ -139,7 +139,7 @@ def headline(metrics: dict[str, dict]) -> dict:
 def check(params: dict) -> None:
     for key in ("evaluate.timed_windows", "evaluate.bootstrap"):
         positive(params, key, int)
-    check_spin(params["evaluate"]["spin"])  # before any work
+    estimator_parts("ours", params["evaluate"])  # before any work
 
 
 def main(argv: list[str]) -> None:

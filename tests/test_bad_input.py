@@ -18,6 +18,7 @@ import pandas as pd
 import pytest
 
 from pipeline.dataset import load_simulation
+from pipeline.deanimate import PARTS, estimator_parts
 from pipeline.errors import ConfigError, DataError
 from pipeline.flow import load_flow, save_flow
 from pipeline.windows import window_starts
@@ -81,7 +82,20 @@ def test_an_unknown_spin_is_refused_before_any_work(smoke_params, tmp_path):
     r = run_stage("evaluate", "--setting", "mass", "--flow", "farneback", "--input", "buffer_flow", "--params",
                   str(write_params(tmp_path / "params.yaml", params)), cwd=tmp_path)
     assert r.returncode == 1, r.stderr
-    assert r.stderr.strip().splitlines()[-1] == "error: evaluate.spin: expected one of rolling, launch, got 'sideways'"
+    assert r.stderr.strip().splitlines()[-1] == "error: evaluate.spin: expected one of launch, rolling, got 'sideways'"
+
+
+@pytest.mark.parametrize("part,value,message", [("detector", "hough", "expected one of ours, thesis, got 'hough'"),
+                                                ("fit", "quadratic", "expected one of buffer, last, got 'quadratic'"),
+                                                ("calibrate", "yes", "expected one of True, False, got 'yes'"),
+                                                ("labels", None, "expected one of evidence, cnn, got nothing")])
+def test_every_part_of_ours_is_checked(smoke_params, part, value, message):
+    evaluate = {**smoke_params["evaluate"], part: value}
+    if value is None:
+        del evaluate[part]
+    with pytest.raises(ConfigError, match=f"^evaluate.{part}: {message}$"):
+        estimator_parts("ours", evaluate)
+    assert estimator_parts("thesis", evaluate) == {p: c[1] for p, c in PARTS.items()}  # the thesis's own
 
 
 def test_unknown_setting(smoke_params, tmp_path):

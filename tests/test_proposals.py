@@ -89,3 +89,48 @@ def test_backtracking_with_true_flow_recovers_the_centres():
     rows = proposal_rows(7, 0, 3, "ours", circles, colours, v_ours, v_flow,
                          np.array([[[c, 48.0, r]] for c in centres]))
     assert list(rows["frame"]) == [1, 2, 3] and list(rows["gt_ball"]) == [0, 0, 0] and min(rows["iou"]) > 0.8
+
+
+def test_the_buffer_fit_of_a_rolling_centre():
+    """A line through every frame once the rolling deceleration is added back: nearer the truth than the
+    last noisy centre; a sphere that slides or collides keeps its last centre."""
+    from pipeline.camera import Camera
+    from pipeline.config import load_params
+    from pipeline.motion import Replay, fitted_centre
+
+    params = load_params("params.yaml")
+    camera = Camera.from_params(params["camera"], params["world"])
+    replay = Replay(camera, params["world"], 30)
+    q, r_px = 8, np.full(3, float(camera.sphere_radius_px(0.07)))
+    a = replay.rolling_decelerations(r_px)[0, 1]  # the higher rolling friction's, px/frame^2
+    t = np.arange(q, dtype=float)[:, None]
+    along = np.array([0.6, 0.8])
+    rolling = 40 + 5 * along * t - 0.5 * a * along * t**2
+    sliding = 90 + 5 * along * t - 0.5 * replay.sliding * along * t**2
+    bounce = np.where(t < 6, 150 + 4 * t, 150 + 4 * 5 - 4 * (t - 5)) * [1.0, 0.0] + [0.0, 30.0]
+    truth = np.stack([rolling, sliding, bounce], axis=1)  # (q, 3, 2)
+    noise = np.random.default_rng(0).normal(0, 0.05, truth.shape)
+    fit = fitted_centre(truth + noise, r_px, replay)
+    assert np.abs(fit[0] - truth[-1, 0]).sum() < 0.5 * np.abs(noise[-1, 0]).sum()
+    np.testing.assert_array_equal(fit[1:], (truth + noise)[-1, 1:])
+    np.testing.assert_array_equal(fitted_centre(truth[:2], r_px, replay), truth[1])  # q = 2: nothing to fit
+
+
+def test_the_buffer_fit_takes_the_radius_and_colour_of_every_frame():
+    """Our detector's radius and colour averaged over the frames a sphere was seen in (fit=True); t+q's alone
+    without it."""
+    size = 96
+    yy, xx = np.mgrid[:size, :size]
+    radii, shades = [9.0, 10.0, 11.0], [(180, 60, 50), (170, 70, 50), (160, 80, 50)]
+    frames = {}
+    for i, (cx, r, shade) in enumerate(zip([30.0, 34.0, 38.0], radii, shades), start=1):
+        img = np.full((size, size, 3), 255, np.uint8)
+        img[(xx - cx) ** 2 + (yy - 48) ** 2 <= r * r] = shade
+        frames[i] = img
+    last, colour_last, _, _ = window_proposals(frames, {}, 0, 3, "ours")
+    fitted, colour_fit, _, _ = window_proposals(frames, {}, 0, 3, "ours", fit=True)
+    np.testing.assert_allclose(last[:, 0, 2], radii[-1], atol=0.3)
+    np.testing.assert_allclose(fitted[:, 0, 2], np.mean(radii), atol=0.3)
+    np.testing.assert_allclose(fitted[..., :2], last[..., :2])  # the centres stay as seen
+    np.testing.assert_allclose(colour_last[0], np.array(shades[-1]) / 255, atol=0.02)
+    np.testing.assert_allclose(colour_fit[0], np.mean(shades, axis=0) / 255, atol=0.02)
