@@ -280,6 +280,11 @@ def spin_table(params: dict, res, published: dict) -> list[str]:
                                                    for what in ("spin error mean", "median", "slip right"))], rows), ""]
 
 
+def yaml_value(v) -> str:
+    """A config value as conf/ spells it (true, not True)."""
+    return str(v).lower() if isinstance(v, bool) else str(v)
+
+
 ABLATED = (("label acc", "label_accuracy", 3), ("mIoU", "miou", 4), ("pos 1", "position_1", 3),
            ("pos 20", "position_20", 2), ("vel 1", "velocity_1", 3), ("recon MSE", "recon_mse", 5))
 
@@ -295,7 +300,7 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
     for s, variants in ab["settings"].items():
         for name, m in variants.items():
             label = {"ours": "ours as configured", "thesis": "the thesis's estimator"}.get(name) or \
-                f"ours, `{name}: {m['value']}`"
+                f"ours, `{name}: {yaml_value(m['value'])}`"
             rows.append([s, label, *(fmt(m[key], d) for _, key, d in ABLATED)])
             means.setdefault(name, []).append(m["position_20"])
     worst = max((n for n in means if n not in ("ours", "thesis")), key=lambda n: np.mean(means[n]))
@@ -303,7 +308,7 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
             "Ours on the val windows (farneback) as configured, then with one part at a time switched to the "
             "thesis's (`dvc exp run -S evaluate.<part>=<value>` runs the same on the whole grid; "
             f"`python -m experiments.choices --only ablation`, measured at {ab['commit']}). The configured parts: "
-            + ", ".join(f"`{k}: {ev[k]}`" for k in ab.get("parts", [])) + ". "
+            + ", ".join(f"`{k}: {yaml_value(ev[k])}`" for k in ab.get("parts", [])) + ". "
             f"Averaged over the settings, ours' step-20 error on val is {np.mean(means['ours']):.2f} px as configured; "
             f"the part whose loss costs most there is `{worst}` ({np.mean(means[worst]):.2f} px without it). "
             "The test split was scored once, as configured: the tables above.", "",
@@ -466,6 +471,14 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                                   ("spin_error", "spin error at t+q (rad/s)", 2), ("slip_accuracy", "slips or rolls right", 3)):
             rows.append([f"`evaluate.spin` (ours; measured at {spin['commit']})", f"ours' val {what}: rolling / launch",
                          " / ".join(f"{fmt(by[s]['rolling'][key], digits)}, {fmt(by[s]['launch'][key], digits)}"
+                                    for s in settings if s in by)])
+    ab = (ch or {}).get("ablation", {})
+    if ab:
+        by = ab["settings"]
+        for key, what, digits in (("miou", "detection mIoU", 4), ("position_1", "position error at step 1 (px)", 3),
+                                  ("position_20", "position error at step 20 (px)", 2)):
+            rows.append([f"`evaluate.fit` (ours; measured at {ab['commit']})", f"ours' val {what}: last / buffer",
+                         " / ".join(f"{fmt(by[s]['fit'][key], digits)}, {fmt(by[s]['ours'][key], digits)}"
                                     for s in settings if s in by)])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
