@@ -406,6 +406,9 @@ def flow_table(params: dict, res, published: dict) -> list[str]:
                    "npz kB per sim"], rows), ""]
 
 
+P20 = ("position_20", "position error at step 20 (px)", 2)
+
+
 def choices_section(params: dict, res, published: dict) -> list[str]:
     """Each tuned constant of the default profile beside the val number that chose it (experiments/choices.json
     and the pipeline's own val outputs)."""
@@ -455,30 +458,20 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
             rows.append([f"`train.size` {r['size']} against {tr['size']} ({setting})",
                          "CNN alone, val accuracy (farneback)",
                          f"{fmt(r['val_accuracy'], 3)} / {fmt(by_its[int(tr['iterations'])], 3)}"])
-    cal = (ch or {}).get("calibrate", {})
-    if cal:
-        by = cal["settings"]
-        for key, what, digits in (("recon_mse", "reconstruction MSE", 5), ("miou", "detection mIoU", 4),
-                                  ("position_20", "position error at step 20 (px)", 2)):
-            rows.append([f"`evaluate.calibrate` (ours; measured at {cal['commit']})", f"ours' val {what}: off / on",
-                         " / ".join(f"{fmt(by[s]['false'][key], digits)}, {fmt(by[s]['true'][key], digits)}"
-                                    for s in settings if s in by)])
-    spin = (ch or {}).get("spin", {})
-    if spin:
-        by = spin["settings"]
-        for key, what, digits in (("position_1", "position error at step 1 (px)", 3),
-                                  ("position_20", "position error at step 20 (px)", 2),
-                                  ("spin_error", "spin error at t+q (rad/s)", 2), ("slip_accuracy", "slips or rolls right", 3)):
-            rows.append([f"`evaluate.spin` (ours; measured at {spin['commit']})", f"ours' val {what}: rolling / launch",
-                         " / ".join(f"{fmt(by[s]['rolling'][key], digits)}, {fmt(by[s]['launch'][key], digits)}"
-                                    for s in settings if s in by)])
-    ab = (ch or {}).get("ablation", {})
-    if ab:
-        by = ab["settings"]
-        for key, what, digits in (("miou", "detection mIoU", 4), ("position_1", "position error at step 1 (px)", 3),
-                                  ("position_20", "position error at step 20 (px)", 2)):
-            rows.append([f"`evaluate.fit` (ours; measured at {ab['commit']})", f"ours' val {what}: last / buffer",
-                         " / ".join(f"{fmt(by[s]['fit'][key], digits)}, {fmt(by[s]['ours'][key], digits)}"
+    measured = (  # (choices.json key, the constant, its two values as named there and as printed, the val numbers)
+        ("calibrate", "calibrate", ("false", "true"), "off / on", (("recon_mse", "reconstruction MSE", 5),
+                                                                 ("miou", "detection mIoU", 4), P20)),
+        ("spin", "spin", ("rolling", "launch"), "rolling / launch", (
+            ("position_1", "position error at step 1 (px)", 3), P20, ("spin_error", "spin error at t+q (rad/s)", 2),
+            ("slip_accuracy", "slips or rolls right", 3))),
+        ("ablation", "fit", ("fit", "ours"), "last / buffer", (("miou", "detection mIoU", 4),
+                                                              ("position_1", "position error at step 1 (px)", 3), P20)))
+    for entry, constant, (a, b), named, keys in measured:
+        got = (ch or {}).get(entry)
+        for key, what, digits in keys if got else ():
+            by = got["settings"]
+            rows.append([f"`evaluate.{constant}` (ours; measured at {got['commit']})", f"ours' val {what}: {named}",
+                         " / ".join(f"{fmt(by[s][a][key], digits)}, {fmt(by[s][b][key], digits)}"
                                     for s in settings if s in by)])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
