@@ -82,3 +82,24 @@ def smoke_repo(tmp_path_factory) -> Path:
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return root
+
+
+@pytest.hookimpl(trylast=True)  # after -k and -m have deselected
+def pytest_collection_modifyitems(config, items):
+    """The emulated-CPU probe of tests/test_cpu.py runs for minutes on one core of two: start it now, beside
+    the other tests, and check it last."""
+    from tests import test_cpu
+
+    emulated = [item for item in items if item.name == "test_pinned_arithmetic_is_the_same_on_an_avx2_only_cpu"]
+    if emulated and shutil.which("valgrind"):
+        config.stash[test_cpu.EMULATED] = test_cpu.start_emulated()
+        items[:] = [item for item in items if item not in emulated] + emulated
+
+
+def pytest_unconfigure(config):
+    from tests import test_cpu
+
+    running = config.stash.get(test_cpu.EMULATED, None)
+    if running is not None and running.proc.poll() is None:  # the session ended before its check
+        running.proc.kill()
+        running.proc.wait()

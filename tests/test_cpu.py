@@ -15,6 +15,8 @@ import json
 import shutil
 import subprocess
 import sys
+import tempfile
+from typing import IO, NamedTuple
 
 import pytest
 import torch
@@ -25,26 +27,53 @@ from pipeline.errors import ConfigError
 from tests.conftest import ROOT, stage_env
 
 
-def probe(isa: str, *options: str, emulated: bool = False, env: dict | None = None) -> tuple[dict, str]:
-    """The probe's digests, and what else it printed on stdout."""
+class Running(NamedTuple):
+    """A probe running, its output going to temporary files (a pipe nobody reads yet would stall it)."""
+    proc: subprocess.Popen
+    out: IO
+    err: IO
+
+
+def start_probe(isa: str, *options: str, emulated: bool = False, env: dict | None = None) -> Running:
     cmd = [sys.executable, "-m", "tests.cpu_probe", isa, *options]
     if emulated:
         cmd = ["valgrind", "--tool=none", "-q", *cmd]
-    result = subprocess.run(cmd, cwd=ROOT, env={**stage_env(), **(env or {})}, capture_output=True, text=True,
-                            timeout=3600)
-    assert result.returncode == 0, result.stderr[-2000:]
-    *before, last = result.stdout.strip().splitlines()
+    out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
+    return Running(subprocess.Popen(cmd, cwd=ROOT, env={**stage_env(), **(env or {})}, stdout=out, stderr=err), out, err)
+
+
+def probe_result(running: Running) -> tuple[dict, str]:
+    """The probe's digests, and what else it printed on stdout."""
+    running.proc.wait(timeout=3600)
+    running.out.seek(0)
+    running.err.seek(0)
+    stdout, stderr = running.out.read(), running.err.read()
+    assert running.proc.returncode == 0, stderr[-2000:]
+    *before, last = stdout.strip().splitlines()
     return json.loads(last), "\n".join(before)
 
 
-@pytest.fixture(scope="module")
+def probe(isa: str, *options: str, emulated: bool = False, env: dict | None = None) -> tuple[dict, str]:
+    return probe_result(start_probe(isa, *options, emulated=emulated, env=env))
+
+
+EMULATED = pytest.StashKey[Running]()  # the emulated probe, started at collection (tests/conftest.py)
+
+
+def start_emulated() -> Running:
+    """The probe on valgrind's CPU: minutes on one core, so tests/conftest.py starts it beside the others."""
+    return start_probe("avx2", "--small", emulated=True)
+
+
+@pytest.fixture(scope="session")  # the emulated check runs last, after this module's others (tests/conftest.py)
 def pinned() -> dict:
     return probe("avx2", "--small")[0]
 
 
 @pytest.mark.skipif(not shutil.which("valgrind"), reason="valgrind emulates the AVX2-only CPU")
-def test_pinned_arithmetic_is_the_same_on_an_avx2_only_cpu(pinned):
-    assert probe("avx2", "--small", emulated=True)[0] == pinned
+def test_pinned_arithmetic_is_the_same_on_an_avx2_only_cpu(pinned, request):
+    started = request.config.stash.get(EMULATED, None)
+    assert probe_result(started or start_emulated())[0] == pinned
 
 
 def test_onednn_runs_only_its_direct_convolution_kernels():
