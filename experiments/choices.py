@@ -272,7 +272,34 @@ def ablation(params: dict, settings) -> dict:
     return out
 
 
-ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation}  # the choices `--only` measures again
+def sliding_band(params: dict, settings, bands=(1.0, 1.25, 1.5, 2.0)) -> dict:
+    """Ours on the val windows (farneback) with each `pipeline.motion.SLIDING_BAND` (a module constant: the
+    simulations are scored in this process, where it is set): the position error at steps 1 and 20 and the
+    velocity error at step 1, each setting."""
+    import pipeline.motion
+    import stages.evaluate
+    from stages.evaluate import evaluate_split
+
+    out, chosen = {}, pipeline.motion.SLIDING_BAND
+    p = copy.deepcopy(params)
+    p["parallel"]["n_jobs"] = 1
+    try:
+        for band in bands:
+            pipeline.motion.SLIDING_BAND = band
+            stages.evaluate._DEANIMATORS.clear()  # their Replays hold the band
+            for setting in settings:
+                scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+                m = scores["ours"].metrics(mm)
+                out.setdefault(setting, {})[str(band)] = {"position_1": m["position_error"]["1"]["mean"],
+                                                          "velocity_1": m["velocity_error"]["1"]["mean"],
+                                                          "position_20": m["position_error"]["20"]["mean"]}
+    finally:
+        pipeline.motion.SLIDING_BAND = chosen
+        stages.evaluate._DEANIMATORS.clear()
+    return out
+
+
+ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band}  # the choices `--only` measures again
 
 
 def commit() -> str:
@@ -317,6 +344,7 @@ def main() -> None:
         "calibrate": {"commit": commit(), "settings": calibration(params, settings)},
         "spin": {"commit": commit(), "settings": spin_choice(params, settings)},
         "ablation": {"commit": commit(), "parts": list(PARTS), "settings": ablation(params, settings)},
+        "sliding_band": {"commit": commit(), "settings": sliding_band(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

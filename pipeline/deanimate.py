@@ -246,8 +246,8 @@ class Deanimator:
         """(velocities, spins), each (N, 3), at t+q. The thesis's: the velocities given and the rolling spin.
         Ours: `launch_spin` (the rolling spin where the launch is unknown, `first` None), but the rolling spin
         where the buffer shows rolling already; and for a sphere whose buffer shows a collision in its last
-        frame (the second difference beyond sliding friction, the replayed centre within REPLAY_AGREEMENT of
-        the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries through it, with the
+        frame (the second difference beyond what friction makes, `Replay.collision`; the replayed centre within
+        REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries through it, with the
         labels' masses (a wall reverses the velocity, not the spin); for one whose collision came a frame
         earlier, the state that `fit_through` finds. On val, mass/farneback, position error at steps 1 and 20:
         0.344 and 17.45 px rolling, 0.339 and 17.21 with the launch spin alone, 0.309 and 15.30 with the
@@ -263,7 +263,7 @@ class Deanimator:
         centres, size = circles[..., :2], buffer_motion(circles[..., :2]).size[:, 0]
         seen_rolling = self.replay.rolling(size, self.replay.rolling_decelerations(circles[-1, :, 2]))
         spins[seen_rolling] = rolling_spin(velocities, radii)[seen_rolling]
-        collided = size > self.replay.sliding
+        collided = size > self.replay.collision
         if collided.any():
             cam, before = self.camera, centres[-2]
             v = cam.velocity_to_world(before, before - centres[-3], radii, self.fps)

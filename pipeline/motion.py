@@ -18,6 +18,10 @@ import numpy as np
 SMOOTH = 0.25     # rolling deceleration is ~0.02 px/frame^2; centre noise gives ~0.1
 COLLISION = 3.0   # sliding friction decelerates by at most mu_l g (~1.4 px/frame^2 at 256 px/m)
 REPLAY_AGREEMENT = 1.5  # pixels (L1) between the replayed and the seen centre at t+q
+# x mu_l g: a second difference above it is a collision (with the world's physics, `Replay`); below, friction. A
+# sliding sphere's is mu_l g plus the centres' noise (~0.1 px/frame^2). On val (ours, farneback), position error at
+# step 1, averaged over the settings: 0.254 px at 1.0, 0.246 at 1.25, 0.243 at 1.5, 0.244 at 2.0 (choices.json).
+SLIDING_BAND = 1.5
 
 
 class Motion(NamedTuple):
@@ -54,7 +58,7 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     if len(centres) < 3:
         return last
     m = buffer_motion(centres)
-    collision = COLLISION if replay is None else replay.sliding
+    collision = COLLISION if replay is None else replay.collision
     v = np.where(m.size <= SMOOTH, m.central, np.where(m.size <= collision, m.central + m.second, last))
     if replay is not None:  # rolling: the world's rolling decelerations, one of which acts
         decel = replay.rolling_decelerations()  # (N, K) px / frame^2
@@ -98,7 +102,7 @@ class Replay:
     """What our velocity knows of the world's physics (set `radii_px` per window).
 
     The rolling decelerations of the world's rolling frictions, the sliding one (above
-    it, a change of velocity is a collision), and one frame of PyBullet from t+q-1 with
+    SLIDING_BAND times it, `collision`, a change of velocity is a collision), and one frame of PyBullet from t+q-1 with
     every sphere at its centre there (`__call__`). The state at t+q-1 is the last one
     before a collision inside the last frame: its velocity is the displacement from t+q-2, the spin that of rolling, the mass the
     one the world's sets tie to the nearest radius, the rolling friction the mean.
@@ -111,6 +115,7 @@ class Replay:
                                             else sorted(set(rolling_frictions)), dtype=float)
         self.px = camera.pixels_per_metre / fps**2  # m/s^2 -> px/frame^2
         self.sliding = float(world["lateral_friction"]) * float(world["gravity"]) * self.px  # mu_l g
+        self.collision = SLIDING_BAND * self.sliding
         self.radii_px = np.zeros(0)
 
     def rolling_decelerations(self, radii_px: np.ndarray | None = None) -> np.ndarray:

@@ -13,6 +13,7 @@ import numpy as np
 from pipeline.cnn_inputs import INPUTS, MAIN_INPUT
 from pipeline.deanimate import ESTIMATORS
 from pipeline.evaluation import REPORT_STEPS
+from pipeline.motion import SLIDING_BAND
 from pipeline.scene import SCORED_SPLITS
 
 STEPS = tuple(str(k) for k in REPORT_STEPS)  # the keys of the metrics files
@@ -473,6 +474,13 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
             rows.append([f"`evaluate.{constant}` (ours; measured at {got['commit']})", f"ours' val {what}: {named}",
                          " / ".join(f"{fmt(by[s][a][key], digits)}, {fmt(by[s][b][key], digits)}"
                                     for s in settings if s in by)])
+    band = (ch or {}).get("sliding_band")
+    for key, what, digits in (("position_1", "position error at step 1 (px)", 3), P20) if band else ():
+        values = sorted(next(iter(band["settings"].values())), key=float)
+        rows.append([f"`SLIDING_BAND` {SLIDING_BAND} (pipeline/motion.py; measured at {band['commit']})",
+                     f"ours' val {what}: at {' / '.join(values)} x mu_l g",
+                     " / ".join(", ".join(fmt(band["settings"][s][v][key], digits) for v in values)
+                                for s in settings if s in band["settings"])])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
             rows.append([f"training the CNN on our proposals only ({setting}, {flow})",
