@@ -175,10 +175,9 @@ class Deanimator:
         # (flow_boxes; ours' two pairs 35.0 -> 29.7 ms here). In bfloat16 the whole level is faster
         # (13.1 against 15.2 ms: its kernels cost per call, not per pixel).
         self.boxes = spynet is not None and precision == "float32"
-        self.camera, self.fps, self.flow, self.estimator = camera, fps, flow, estimator
+        self.camera, self.fps, self.flow = camera, fps, flow
         self.world = params["world"]
         self.parts = estimator_parts(estimator, params["evaluate"])
-        self.spin = self.parts["spin"]
         self.replay = (Replay(camera, self.world, fps, [row["rolling_friction"] for row in meta["labels"]])
                        if estimator == "ours" else None)  # the physics our velocity, labels and spin know
         # ours: the sphere's own radius and colour, not its rendered silhouette's and shading's (the thesis: as seen)
@@ -253,7 +252,7 @@ class Deanimator:
         0.344 and 17.45 px rolling, 0.339 and 17.21 with the launch spin alone, 0.309 and 15.30 with the
         replay, 0.297 and 13.07 with the fit (experiments/choices.json has every setting's)."""
         radii = np.array([b.radius for b in balls])
-        if self.spin == "rolling" or not len(balls):
+        if self.parts["spin"] == "rolling" or not len(balls):
             return velocities, rolling_spin(velocities, radii)
         q, sliding = len(circles), float(self.world["lateral_friction"]) * float(self.world["gravity"])
         last = np.inf if first is None else (first + q - 1) / self.fps  # seconds since the launch at t+q

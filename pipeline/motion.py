@@ -46,6 +46,11 @@ def buffer_motion(centres: np.ndarray) -> Motion:
                   -(second * along).sum(axis=1))
 
 
+def acting(decel: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """(N,) of each sphere's rolling decelerations (N, K) the one nearest the deceleration seen (N,)."""
+    return decel[np.arange(len(decel)), np.abs(decel - seen[:, None]).argmin(axis=1)]
+
+
 def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     """Velocity at the last buffer frame from centres (q, N, 2); q >= 2.
 
@@ -63,7 +68,7 @@ def our_velocity(centres: np.ndarray, replay=None) -> np.ndarray:
     if replay is not None:  # rolling: the world's rolling decelerations, one of which acts
         decel = replay.rolling_decelerations()  # (N, K) px / frame^2
         rolling = replay.rolling(m.size[:, 0], decel)
-        a = decel[np.arange(len(decel)), np.abs(decel - m.seen[:, None]).argmin(axis=1)]
+        a = acting(decel, m.seen)
         v[rolling] = (np.maximum(m.speed - a, 0.0)[:, None] * m.along)[rolling]
     collided = m.size[:, 0] > collision
     if replay is not None and collided.any():
@@ -89,7 +94,7 @@ def fitted_centre(centres: np.ndarray, radii_px: np.ndarray, replay) -> np.ndarr
     m = buffer_motion(centres)
     decel = replay.rolling_decelerations(radii_px)
     rolling = replay.rolling(second, decel)
-    a = decel[np.arange(len(decel)), np.abs(decel - m.seen[:, None]).argmin(axis=1)]
+    a = acting(decel, m.seen)
     s = np.arange(q) - (q - 1.0)  # frames before t+q
     straight = centres + 0.5 * a[None, :, None] * s[:, None, None] ** 2 * m.along[None]
     design = np.column_stack([np.ones(q), s])

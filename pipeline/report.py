@@ -407,6 +407,7 @@ def flow_table(params: dict, res, published: dict) -> list[str]:
                    "npz kB per sim"], rows), ""]
 
 
+P1 = ("position_1", "position error at step 1 (px)", 3)
 P20 = ("position_20", "position error at step 20 (px)", 2)
 
 
@@ -463,10 +464,10 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
         ("calibrate", "calibrate", ("false", "true"), "off / on", (("recon_mse", "reconstruction MSE", 5),
                                                                  ("miou", "detection mIoU", 4), P20)),
         ("spin", "spin", ("rolling", "launch"), "rolling / launch", (
-            ("position_1", "position error at step 1 (px)", 3), P20, ("spin_error", "spin error at t+q (rad/s)", 2),
+            P1, P20, ("spin_error", "spin error at t+q (rad/s)", 2),
             ("slip_accuracy", "slips or rolls right", 3))),
         ("ablation", "fit", ("fit", "ours"), "last / buffer", (("miou", "detection mIoU", 4),
-                                                              ("position_1", "position error at step 1 (px)", 3), P20)))
+                                                              P1, P20)))
     for entry, constant, (a, b), named, keys in measured:
         got = (ch or {}).get(entry)
         for key, what, digits in keys if got else ():
@@ -475,7 +476,7 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                          " / ".join(f"{fmt(by[s][a][key], digits)}, {fmt(by[s][b][key], digits)}"
                                     for s in settings if s in by)])
     band = (ch or {}).get("sliding_band")
-    for key, what, digits in (("position_1", "position error at step 1 (px)", 3), P20) if band else ():
+    for key, what, digits in (P1, P20) if band else ():
         values = sorted(next(iter(band["settings"].values())), key=float)
         rows.append([f"`SLIDING_BAND` {SLIDING_BAND} (pipeline/motion.py; measured at {band['commit']})",
                      f"ours' val {what}: at {' / '.join(values)} x mu_l g",
