@@ -116,12 +116,12 @@ flow:
       pairs_per_sim: 6
       crop: 48
       iterations:
-      - 400
-      - 400
-      - 400
-      - 300
-      - 300
-      - 300
+      - 1600
+      - 1600
+      - 1600
+      - 1200
+      - 1200
+      - 1200
       batch_size: 4
       lr: 0.0003
       moving_weight: 10
@@ -148,6 +148,7 @@ evaluate:
   spin: launch
   fit: buffer
   calibrate: true
+  decision: map
 cpu:
   isa: avx2
   threads: 2

@@ -68,7 +68,8 @@ flow:
       max_sims: 0       # 0: every train simulation of grid.settings
       pairs_per_sim: 6  # consecutive-frame pairs per simulation, both directions
       crop: 48          # levels larger than this train on a random crop (pixels at SpyNet scale); 0: never
-      iterations: [400, 400, 400, 300, 300, 300]   # per level, coarse to fine
+      iterations: [1600, 1600, 1600, 1200, 1200, 1200]  # per level, coarse to fine; on val the mask EPE 1.30-1.85
+                        # px at a quarter of these, 0.57-0.96 here, 4.4-6.5 at twice (it collapses: experiments/choices.json)
       batch_size: 4
       lr: 0.0003
       moving_weight: 10 # loss weight of sphere pixels against background pixels
@@ -103,6 +104,8 @@ evaluate:
   fit: buffer           # radius, colour and a rolling sphere's centre at t+q from every buffer frame; last: t+q's alone
   calibrate: true       # ours: divide out what the renderer does to a sphere's radius and colour (pipeline/deanimate.py;
                         # on val: reconstruction MSE 0.0013-0.0014 -> 0.0003-0.0004, experiments/choices.json)
+  decision: map         # the most likely labels' rollout (the thesis's); expected: of the likeliest assignments',
+                        # the rollout of least expected position error (on val: the same errors, choices.json)
 
 # The arithmetic of every stage (pipeline/cpu.py): which instruction set numpy, OpenCV, OpenBLAS, MKL and
 # torch may use, and torch's threads. avx2: the same bits on any x86-64 CPU with AVX2; native: this CPU's.

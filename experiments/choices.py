@@ -78,12 +78,14 @@ def spynet_runs(params: dict, settings, variants: dict) -> dict:
             torch.manual_seed(int(p["seed"]))
             model = SpyNet(levels=int(sp["levels"]))
             ones, twos, flows, weights = spynet_training_set(p, Path("data/sims"))
+            began = time.perf_counter()
             train_spynet(model, ones, twos, flows, [int(i) for i in sp["train"]["iterations"]],
                          int(sp["train"]["batch_size"]), float(sp["train"]["lr"]), int(p["seed"]), weights=weights,
                          crop=int(sp["train"]["crop"]))
+            trained = time.perf_counter() - began
         else:  # the train_spynet stage's own
-            model = load_spynet(Path("models/spynet/model.pt"))
-        row = {**change, "epe": {}}
+            model, trained = load_spynet(Path("models/spynet/model.pt")), None
+        row = {**change, "train_s": trained, "epe": {}}
         model.eval()
         for setting in settings:
             jobs = [(d, setting, SPLIT, p, "spynet", model) for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
@@ -249,8 +251,9 @@ def spin_choice(params: dict, settings) -> dict:
 
 def ablation(params: dict, settings) -> dict:
     """Ours on the val windows (farneback) as configured, and with each of its parts (pipeline.deanimate.PARTS)
-    the thesis's in turn: label accuracy, detection mIoU, position error at steps 1 and 20, velocity error at
-    step 1, reconstruction MSE, each setting; the thesis's estimator (every part its own) beside them."""
+    switched to its other choice in turn: label accuracy, detection mIoU, position error at steps 1 and 20,
+    velocity error at step 1, reconstruction MSE, each setting; the thesis's estimator (every part its own)
+    beside them."""
     from stages.evaluate import evaluate_split
 
     def row(m: dict) -> dict:
@@ -263,8 +266,8 @@ def ablation(params: dict, settings) -> dict:
         out[setting] = {}
         for part in ["ours", *PARTS]:
             p = copy.deepcopy(params)
-            if part != "ours":
-                p["evaluate"][part] = PARTS[part][1]
+            if part != "ours":  # its other choice: the thesis's, or for a part where ours is the thesis's, ours'
+                p["evaluate"][part] = next(c for c in PARTS[part] if c != params["evaluate"][part])
             scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
             out[setting][part] = {**row(scores["ours"].metrics(mm)), **({"value": p["evaluate"][part]} if part in PARTS else {})}
             if part == "ours":
@@ -299,7 +302,19 @@ def sliding_band(params: dict, settings, bands=(1.0, 1.25, 1.5, 2.0)) -> dict:
     return out
 
 
-ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band}  # the choices `--only` measures again
+def spynet_variants(params: dict) -> dict:
+    """The SpyNet trainings `spynet_runs` compares: as configured, a quarter, half and twice the iterations at
+    every level, and twice the scale at a quarter of the iterations (a pair's training costs ~4x there)."""
+    its = [int(i) for i in params["flow"]["spynet"]["train"]["iterations"]]
+    out = {"as configured": {}}
+    out.update({f"iterations x{k:g}": {"iterations": [max(1, round(k * i)) for i in its]} for k in (0.25, 0.5, 2)})
+    out["scale x2, iterations x0.25"] = {"scale": 2 * float(params["flow"]["spynet"]["scale"]),
+                                         "iterations": [max(1, round(i / 4)) for i in its]}
+    return out
+
+
+ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
+        "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params))}  # `--only`
 
 
 def commit() -> str:
@@ -337,10 +352,7 @@ def main() -> None:
         "cnn": cnn_runs(params, settings, "farneback", {"no augmentation": {"augment": False},
                                                        "lr 0.1 (the thesis's)": {"lr": 0.1}}),
         "learning_curve": cnn_runs(params, weak, "farneback", curve),
-        "spynet": spynet_runs(params, settings, {
-            "as configured": {},
-            f"scale {2 * float(params['flow']['spynet']['scale'])}": {"scale": 2 * float(params["flow"]["spynet"]["scale"])},
-            "iterations x2": {"iterations": [2 * int(i) for i in params["flow"]["spynet"]["train"]["iterations"]]}}),
+        "spynet": {"commit": commit(), "settings": spynet_runs(params, settings, spynet_variants(params))},
         "calibrate": {"commit": commit(), "settings": calibration(params, settings)},
         "spin": {"commit": commit(), "settings": spin_choice(params, settings)},
         "ablation": {"commit": commit(), "parts": list(PARTS), "settings": ablation(params, settings)},

@@ -34,19 +34,27 @@ from pipeline.detection import detect
 from pipeline.errors import ConfigError
 from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
+from pipeline.metrics import mean_l1
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import for_inference
 from pipeline.motion import REPLAY_AGREEMENT, Replay, buffer_motion, fitted_centre
 from pipeline.proposals import mean_colour, window_proposals
 
 ESTIMATORS = ("ours", "thesis")
-# The parts of our estimator, each switchable in `evaluate` (an ablation): ours' choice first, the thesis's second.
+# The parts of our estimator, each switchable in `evaluate` (an ablation): its choices, the thesis's second
+# (ours' is the configured one; the ablation switches it to the other).
 PARTS = {"detector": ("ours", "thesis"),   # our detector and tracking, or SimpleBlobDetector and flow backtracking
          "velocity": ("buffer", "flow"),   # pipeline.motion.our_velocity, or the backward flow at the centre
          "labels": ("evidence", "cnn"),    # the CNN weighed by pipeline.evidence, or the CNN's own label
          "spin": ("launch", "rolling"),    # Deanimator.motion, or the rolling spin
          "fit": ("buffer", "last"),        # radius, colour and a rolling centre from every buffer frame, or t+q's
-         "calibrate": (True, False)}       # renderer_calibration divided out, or the radius and colour as seen
+         "calibrate": (True, False),       # renderer_calibration divided out, or the radius and colour as seen
+         "decision": ("expected", "map")}  # the rollout of least expected error under the labels' posterior
+                                           # (Deanimator.decide), or the most likely labels'
+# The label assignments `decide` weighs: each sphere's labels of posterior >= ALTERNATIVE, the CANDIDATES most
+# likely joint assignments of those (the most likely always among them).
+ALTERNATIVE = 0.1
+CANDIDATES = 4
 SPINS = PARTS["spin"]
 
 
@@ -320,6 +328,26 @@ class Deanimator:
         ok[idx] = np.abs(fit - seen).reshape(len(idx), 2, 2)[:, 1].sum(axis=1) <= REPLAY_AGREEMENT
         return end[:, 7:10], end[:, 10:13], ok
 
+    def decide(self, balls, posterior: np.ndarray, positions, velocities, spins, steps: int):
+        """(balls, states): of the rollouts under the CANDIDATES most likely label assignments (each sphere's
+        posterior (N, labels) taken as independent), the one whose expected position error (pixels, summed
+        over the steps and spheres) under the others, weighted by their probabilities, is least. A sphere's
+        label alone decides nothing (of two rollouts the likelier is nearer in expectation); spheres whose
+        uncertain labels decide where they meet do. The labels reported stay the most likely ones."""
+        joint = [((), 1.0)]  # a beam over the spheres: the best CANDIDATES of products stay the best
+        for p in posterior:
+            labels = [j for j in np.argsort(-p, kind="stable") if p[j] >= ALTERNATIVE] or [int(p.argmax())]
+            joint = sorted(((a + (j,), w * p[j]) for a, w in joint for j in labels), key=lambda aw: -aw[1])[:CANDIDATES]
+        if len(joint) < 2:
+            return balls, self.rollout(balls, positions, velocities, spins, steps)[0]
+        candidates = [[self.relabel(b, j) for b, j in zip(balls, a)] for a, _ in joint]
+        rolled = [self.rollout(c, positions, velocities, spins, steps)[0] for c in candidates]
+        weights = np.array([w for _, w in joint])
+        where = np.stack([self.camera.project(s[1:, :, 0:3]) for s in rolled])  # (candidates, steps, N, 2)
+        cost = [(weights * mean_l1(where[r][None], where).sum(axis=(1, 2))).sum() for r in range(len(joint))]
+        best = int(np.argmin(cost))
+        return candidates[best], rolled[best]
+
     def render(self, pred: "Prediction", steps) -> dict:
         """Replay a prediction's rollout, rendering the given steps (0 is t+q: the reconstruction)."""
         start = pred.states[0]
@@ -420,7 +448,11 @@ class Deanimator:
         positions = self.camera.sphere_centre(last[:, :2], radii)
         velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)
         balls = self.balls(labels, radii, colours)
-        states, _ = self.rollout(balls, positions, *self.motion(circles, balls, velocities, first), steps)
+        velocities, spins = self.motion(circles, balls, velocities, first)
+        if self.parts["decision"] == "expected":
+            balls, states = self.decide(balls, posterior, positions, velocities, spins, steps)
+        else:
+            states, _ = self.rollout(balls, positions, velocities, spins, steps)
         timings["physics"] = time.perf_counter() - began
         circles = np.concatenate([circles[:-1], last[None]])
         return Prediction(circles, colours, velocity_px, labels, cnn_labels, posterior, balls, states,

@@ -291,7 +291,7 @@ ABLATED = (("label acc", "label_accuracy", 3), ("mIoU", "miou", 4), ("pos 1", "p
 
 
 def parts_section(params: dict, res, published: dict) -> list[str]:
-    """Ours on val as configured and with each part (pipeline.deanimate.PARTS) the thesis's in turn
+    """Ours on val as configured and with each part (pipeline.deanimate.PARTS) switched in turn
     (experiments/choices.json "ablation"), the thesis's estimator beside: what each part buys."""
     ab = (res.choices() or {}).get("ablation")
     if not ab:
@@ -306,8 +306,9 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
             means.setdefault(name, []).append(m["position_20"])
     worst = max((n for n in means if n not in ("ours", "thesis")), key=lambda n: np.mean(means[n]))
     return ["## What each part of ours buys (val)", "",
-            "Ours on the val windows (farneback) as configured, then with one part at a time switched to the "
-            "thesis's (`dvc exp run -S evaluate.<part>=<value>` runs the same on the whole grid; "
+            "Ours on the val windows (farneback) as configured, then with one part at a time switched to its "
+            "other choice: the thesis's, or where ours is the thesis's, the alternative "
+            "(`dvc exp run -S evaluate.<part>=<value>` runs the same on the whole grid; "
             f"`python -m experiments.choices --only ablation`, measured at {ab['commit']}). The configured parts: "
             + ", ".join(f"`{k}: {yaml_value(ev[k])}`" for k in ab.get("parts", [])) + ". "
             f"Averaged over the settings, ours' step-20 error on val is {np.mean(means['ours']):.2f} px as configured; "
@@ -429,8 +430,11 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
     for scale in sorted(scales, key=float):
         rows.append([f"`flow.farneback.scale` {scale}", "Farnebäck EPE in the sphere masks, val (px)",
                      " / ".join(fmt(scales[scale][s]["mask"], 3) for s in settings)])
-    for name, r in (ch or {}).get("spynet", {}).items():
-        rows.append([f"SpyNet {name} (`flow.spynet`; {fmt(r['ms_per_pair'], 1)} ms a pair)",
+    spynet = (ch or {}).get("spynet", {})
+    for name, r in spynet.get("settings", {}).items():
+        trained = f"trained in {r['train_s']:.0f} s, " if r.get("train_s") else "the train_spynet stage's, "
+        rows.append([f"SpyNet {name} (`flow.spynet`; {trained}{fmt(r['ms_per_pair'], 1)} ms a pair; measured at "
+                     f"{spynet['commit']})",
                      "SpyNet EPE in the sphere masks, val (px)",
                      " / ".join(fmt(r["epe"][s]["mask"], 3) for s in settings if s in r["epe"])])
     default = {s: res.training(s, "farneback") for s in settings}
@@ -467,7 +471,8 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
             P1, P20, ("spin_error", "spin error at t+q (rad/s)", 2),
             ("slip_accuracy", "slips or rolls right", 3))),
         ("ablation", "fit", ("fit", "ours"), "last / buffer", (("miou", "detection mIoU", 4),
-                                                              P1, P20)))
+                                                              P1, P20)),
+        ("ablation", "decision", ("decision", "ours"), "expected / map", (P1, P20)))
     for entry, constant, (a, b), named, keys in measured:
         got = (ch or {}).get(entry)
         for key, what, digits in keys if got else ():

@@ -88,6 +88,7 @@ def test_an_unknown_spin_is_refused_before_any_work(smoke_params, tmp_path):
 @pytest.mark.parametrize("part,value,message", [("detector", "hough", "expected one of ours, thesis, got 'hough'"),
                                                 ("fit", "quadratic", "expected one of buffer, last, got 'quadratic'"),
                                                 ("calibrate", "yes", "expected one of True, False, got 'yes'"),
+                                                ("decision", "mean", "expected one of expected, map, got 'mean'"),
                                                 ("labels", None, "expected one of evidence, cnn, got nothing")])
 def test_every_part_of_ours_is_checked(smoke_params, part, value, message):
     evaluate = {**smoke_params["evaluate"], part: value}

@@ -187,6 +187,39 @@ def test_our_labels_weigh_the_cnn_by_the_motion_and_the_size_in_mass_friction():
     np.testing.assert_array_equal(ours.label(probs, circles, colours)[0], [4, 1])  # high, then low and the size seen
 
 
+def test_the_expected_error_decision_takes_the_median_rollout_not_the_likeliest():
+    """`evaluate.decision: expected` in PyBullet: a rolling sphere whose label is one of three rolling frictions,
+    the lowest likeliest (0.4 / 0.25 / 0.35), stops where the middle one says (the median of where the three
+    leave it, nearest in expectation); of two labels the likelier wins; a sure sphere costs one rollout."""
+    params = composed()
+    params["evaluate"]["decision"] = "expected"
+    cam = Camera.from_params(params["camera"], params["world"])
+    base = label_table("friction", params["world"])[0]
+    labels = [dict(base, label=n, rolling_friction=c) for n, c in enumerate((0.0001, 0.005, 0.01))]
+    meta = {"kind": "buffer_flow", "crop": 128, "size": 48, "labels": labels}
+    d = Deanimator(build_model(13, 3), meta, params, cam, 30, "farneback", "ours")
+    r = float(labels[0]["radius"])
+    start = np.array([[-0.35, 0.1, r], [0.2, -0.3, r]])
+    velocities = np.array([[0.6, 0.0, 0.0], [0.0, 0.3, 0.0]])
+    radii = np.full(2, r)
+    balls = d.balls(np.array([0, 2]), radii, np.tile(labels[0]["color"], (2, 1)))
+    spins = rolling_spin(velocities, radii)
+    apart = {j: d.rollout([d.relabel(b, j) for b in balls], start, velocities, spins, 20)[0] for j in range(3)}
+    ends = [cam.project(apart[j][-1, 0, :3])[0] for j in range(3)]
+    assert ends[0] > ends[1] + 1 > ends[2] + 2, ends  # each friction leaves the first sphere somewhere else
+
+    three = np.array([[0.4, 0.25, 0.35], [0.0, 0.0, 1.0]])
+    chosen, states = d.decide(balls, three, start, velocities, spins, 20)
+    assert [b.label for b in chosen] == [1, 2]
+    np.testing.assert_array_equal(states[:, 0], apart[1][:, 0])
+    two = np.array([[0.55, 0.0, 0.45], [0.0, 0.0, 1.0]])
+    assert [b.label for b in d.decide(balls, two, start, velocities, spins, 20)[0]] == [0, 2]
+    sure = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    chosen, states = d.decide(balls, sure, start, velocities, spins, 20)
+    assert [b.label for b in chosen] == [0, 2]
+    np.testing.assert_array_equal(states, d.rollout(balls, start, velocities, spins, 20)[0])
+
+
 def test_spynet_in_the_boxes_the_cnn_reads_gives_the_cnns_inputs_of_whole_frames(sims):
     """Ours runs SpyNet's finest level only around its proposals (flow_boxes): the CNN's inputs are
     the same arrays as from the whole frames' flows, on rendered frames of several windows."""
