@@ -511,8 +511,8 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
     out += [f"Values per setting ({' / '.join(settings)}):", "", table(["constant", "val number", "value"], rows), "",
             "Not tuned on any split: the detectors' thresholds (set from the geometry: a circle's fit residual, the "
             "sizes a set can hold), the evidence's floors (how far one measurement may outweigh the CNN), SpyNet's "
-            "scale and training budget (chosen for cost; the SpyNet rows above say what more would buy), and the "
-            "profile's sizes (the time budget).", ""]
+            "scale (chosen for cost; the SpyNet rows above say what twice it buys; its iterations are the val "
+            "EPE's lowest of those rows), and the profile's sizes (the time budget).", ""]
     return out
 
 
