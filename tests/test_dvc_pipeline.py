@@ -165,11 +165,15 @@ def test_the_choices_experiment_measures_on_val(repo):
         assert all(0 <= r["val_accuracy"] <= 1 for runs in out["cnn"].values() for r in runs.values())
         assert set(out["calibrate"]["settings"]) == set(settings)
         assert all(set(r) == {"false", "true"} for r in out["calibrate"]["settings"].values())
-        assert set(out["spynet"]) >= {"as configured"} and all(r["ms_per_pair"] > 0 for r in out["spynet"].values())
+        spynet = out["spynet"]["settings"]
+        assert set(spynet) == {"as configured", "iterations x0.25", "iterations x0.5", "iterations x2",
+                               "scale x2, iterations x0.25"} and all(r["ms_per_pair"] > 0 for r in spynet.values())
+        assert spynet["as configured"]["train_s"] is None and all(r["train_s"] > 0 for n, r in spynet.items()
+                                                                   if n != "as configured")
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):
             assert r["spheres"] > 0 and 0 <= r["ours"] <= 1 and 0 <= r["thesis"] <= 1
         # the configured SpyNet is the train_spynet stage's: its val EPE is the flow stage's
         epe = json.loads((repo / "metrics" / "flow" / "mass" / "spynet.json").read_text())["flow_epe"]["val"]["mask"]
-        assert np.isclose(out["spynet"]["as configured"]["epe"]["mass"]["mask"], epe)
+        assert np.isclose(spynet["as configured"]["epe"]["mass"]["mask"], epe)
     finally:
         path.write_bytes(committed)
