@@ -309,7 +309,7 @@ def spynet_variants(params: dict) -> dict:
     out = {"as configured": {}}
     out.update({f"iterations x{k:g}": {"iterations": [max(1, round(k * i)) for i in its]} for k in (0.25, 0.5, 2)})
     out["scale x2, iterations x0.25"] = {"scale": 2 * float(params["flow"]["spynet"]["scale"]),
-                                         "iterations": [max(1, round(i / 4)) for i in its]}
+                                         **out["iterations x0.25"]}
     return out
 
 

@@ -344,7 +344,7 @@ class Deanimator:
         rolled = [self.rollout(c, positions, velocities, spins, steps)[0] for c in candidates]
         weights = np.array([w for _, w in joint])
         where = np.stack([self.camera.project(s[1:, :, 0:3]) for s in rolled])  # (candidates, steps, N, 2)
-        cost = [(weights * mean_l1(where[r][None], where).sum(axis=(1, 2))).sum() for r in range(len(joint))]
+        cost = mean_l1(where[:, None], where[None]).sum(axis=(2, 3)) @ weights  # (candidates,) expected error
         best = int(np.argmin(cost))
         return candidates[best], rolled[best]
 
