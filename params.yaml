@@ -116,14 +116,15 @@ flow:
       pairs_per_sim: 6
       crop: 48
       iterations:
-      - 1600
-      - 1600
-      - 1600
-      - 1200
-      - 1200
+      - 100
+      - 100
+      - 100
+      - 100
+      - 2400
       - 1200
       batch_size: 4
       lr: 0.0003
+      schedule: constant
       moving_weight: 10
 train:
   epochs: 1

@@ -68,10 +68,12 @@ flow:
       max_sims: 0       # 0: every train simulation of grid.settings
       pairs_per_sim: 6  # consecutive-frame pairs per simulation, both directions
       crop: 48          # levels larger than this train on a random crop (pixels at SpyNet scale); 0: never
-      iterations: [1600, 1600, 1600, 1200, 1200, 1200]  # per level, coarse to fine; on val the mask EPE 1.30-1.85
-                        # px at a quarter of these, 0.57-0.96 here, 4.4-6.5 at twice (it collapses: experiments/choices.json)
+      iterations: [100, 100, 100, 100, 2400, 1200]  # per level, coarse to fine: only the 32 and 64 px levels
+                        # learn (models/spynet/train.json); val mask EPE 0.56-0.86 px, 0.57-0.96 at 1600 x3, 1200 x3
+                        # (experiments/choices.json)
       batch_size: 4
       lr: 0.0003
+      schedule: constant  # the lr within each level: constant | cosine (decays to 0 over the level's iterations)
       moving_weight: 10 # loss weight of sphere pixels against background pixels
 
 # The label classifier (thesis section 4.4): ResNet18, SGD, polynomial decay.

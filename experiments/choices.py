@@ -28,6 +28,7 @@ from pipeline.cnn_inputs import MAIN_INPUT, flow_channels  # noqa: E402
 from pipeline.dataset import load_info, load_simulation, sim_dirs  # noqa: E402
 from pipeline.deanimate import PARTS  # noqa: E402
 from pipeline.evaluation import contact_speed  # noqa: E402
+from pipeline.flow import downscale_flow, ground_truth_flow, upscale_flows  # noqa: E402
 from pipeline.motion import COLLISION  # noqa: E402
 from pipeline.scene import label_table  # noqa: E402
 
@@ -52,40 +53,35 @@ def farneback_scales(params: dict, settings, scales) -> dict:
 
 
 def spynet_runs(params: dict, settings, variants: dict) -> dict:
-    """SpyNet trained as the train_spynet stage trains it with one change ({name: {flow.spynet key: value}};
-    `iterations` goes to its training), then its EPE on the val windows' pairs and the milliseconds per pair
-    (one pair at a time, this process alone): what a finer scale or a longer training buys the thesis's
-    estimator."""
+    """SpyNet trained as the train_spynet stage trains it with changes ({name: {flow.spynet or
+    flow.spynet.train key: value}}; train_s includes reading the pairs), then its EPE on the val windows'
+    pairs and the milliseconds per pair (one pair at a time, this process alone): what a finer scale, a
+    longer training or a schedule buys the thesis's estimator."""
     import time
 
     import torch
 
     from pipeline.flow import gray, spynet_flows
-    from pipeline.spynet import SpyNet, train_spynet
     from pipeline.spynet import load_checkpoint as load_spynet
     from stages.common import parallel_map
     from stages.flow import sim_flows
-    from stages.train_spynet import spynet_training_set
+    from stages.train_spynet import learned_levels, trained_spynet
 
     out = {}
     for name, change in variants.items():
         p = copy.deepcopy(params)
         sp = p["flow"]["spynet"]
-        sp.update({k: v for k, v in change.items() if k != "iterations"})
-        if "iterations" in change:
-            sp["train"]["iterations"] = change["iterations"]
+        for key, value in change.items():
+            (sp["train"] if key in sp["train"] else sp)[key] = value
         if change:
-            torch.manual_seed(int(p["seed"]))
-            model = SpyNet(levels=int(sp["levels"]))
-            ones, twos, flows, weights = spynet_training_set(p, Path("data/sims"))
             began = time.perf_counter()
-            train_spynet(model, ones, twos, flows, [int(i) for i in sp["train"]["iterations"]],
-                         int(sp["train"]["batch_size"]), float(sp["train"]["lr"]), int(p["seed"]), weights=weights,
-                         crop=int(sp["train"]["crop"]))
+            model, summary = trained_spynet(p, Path("data/sims"))
             trained = time.perf_counter() - began
+            learned = learned_levels(summary["levels"])
         else:  # the train_spynet stage's own
             model, trained = load_spynet(Path("models/spynet/model.pt")), None
-        row = {**change, "train_s": trained, "epe": {}}
+            learned = learned_levels(json.loads(Path("models/spynet/train.json").read_text()).get("levels", []))
+        row = {**change, "train_s": trained, "learned_levels": learned, "epe": {}}
         model.eval()
         for setting in settings:
             jobs = [(d, setting, SPLIT, p, "spynet", model) for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
@@ -102,6 +98,40 @@ def spynet_runs(params: dict, settings, variants: dict) -> dict:
         out[name] = row
         print("spynet", name, row, flush=True)
     return out
+
+
+def resized_truth(sim_dir: Path, setting: str, params: dict, scales) -> dict:
+    """EPE sums (stages.flow.epe_sums) of one val simulation's window pairs for the zero flow and for the true
+    flow resized by each scale and back, as SpyNet's target and output are: what no network can undo."""
+    from stages.flow import epe_sums, window_pairs
+
+    _, pairs, sim, at = window_pairs(sim_dir, setting, SPLIT, params, with_masks=True)
+    centres = sim.positions_px()
+    truth = [np.stack([ground_truth_flow(sim.masks[at[int(x) + d]], centres[:, int(x) + d], centres[:, int(x) + 1 - d])
+                       for x in pairs]) for d in (0, 1)]  # forward, backward
+    h, w = truth[0].shape[1:3]
+    out = {"zero flow": epe_sums(sim, at, pairs, *[np.zeros_like(t) for t in truth])}
+    for s in scales:
+        resized = [upscale_flows(np.stack([downscale_flow(f, s) for f in t]), h, w) for t in truth]
+        out[f"scale {s:g}"] = epe_sums(sim, at, pairs, *resized)
+    return out
+
+
+def spynet_floor(params: dict, settings) -> dict:
+    """The mask EPE, val, of the zero flow (a network whose output died) and of the true flow through
+    SpyNet's resize at its scale and twice it (a floor at that scale)."""
+    from stages.common import parallel_map
+
+    scale = float(params["flow"]["spynet"]["scale"])
+    out = {}
+    for setting in settings:
+        scales = (scale, min(1.0, 2 * scale))
+        jobs = [(d, setting, params, scales) for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
+        for sums in parallel_map(resized_truth, jobs, params["parallel"], f"resized truth {setting}", False):
+            for name, x in sums.items():
+                out.setdefault(name, {}).setdefault(setting, np.zeros(4))
+                out[name][setting] += x
+    return {name: {s: {"mask": x[0] / x[1], "frame": x[2] / x[3]} for s, x in by.items()} for name, by in out.items()}
 
 
 def cnn_runs(params: dict, settings, flow: str, variants: dict) -> dict:
@@ -304,17 +334,26 @@ def sliding_band(params: dict, settings, bands=(1.0, 1.25, 1.5, 2.0)) -> dict:
 
 def spynet_variants(params: dict) -> dict:
     """The SpyNet trainings `spynet_runs` compares: as configured, a quarter, half and twice the iterations at
-    every level, and twice the scale at a quarter of the iterations (a pair's training costs ~4x there)."""
-    its = [int(i) for i in params["flow"]["spynet"]["train"]["iterations"]]
+    every level, twice the scale at a quarter of the iterations (a pair's training costs ~4x there), the
+    previous default's iterations (as many at the coarse levels, which learn nothing, as at the fine ones)
+    and the other learning-rate schedule."""
+    from pipeline.spynet import SCHEDULES
+
+    tr = params["flow"]["spynet"]["train"]
+    its = [int(i) for i in tr["iterations"]]
     out = {"as configured": {}}
     out.update({f"iterations x{k:g}": {"iterations": [max(1, round(k * i)) for i in its]} for k in (0.25, 0.5, 2)})
     out["scale x2, iterations x0.25"] = {"scale": 2 * float(params["flow"]["spynet"]["scale"]),
                                          **out["iterations x0.25"]}
+    out["iterations 1600 x3, 1200 x3 (the default until 2026-12)"] = {"iterations": [1600] * 3 + [1200] * 3}
+    other = next(s for s in SCHEDULES if s != tr["schedule"])
+    out[f"schedule {other}"] = {"schedule": other}
     return out
 
 
 ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
-        "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params))}  # `--only`
+        "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
+        "spynet_floor": spynet_floor}  # `--only`
 
 
 def commit() -> str:
@@ -353,6 +392,7 @@ def main() -> None:
                                                        "lr 0.1 (the thesis's)": {"lr": 0.1}}),
         "learning_curve": cnn_runs(params, weak, "farneback", curve),
         "spynet": {"commit": commit(), "settings": spynet_runs(params, settings, spynet_variants(params))},
+        "spynet_floor": {"commit": commit(), "settings": spynet_floor(params, settings)},
         "calibrate": {"commit": commit(), "settings": calibration(params, settings)},
         "spin": {"commit": commit(), "settings": spin_choice(params, settings)},
         "ablation": {"commit": commit(), "parts": list(PARTS), "settings": ablation(params, settings)},

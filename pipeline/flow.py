@@ -41,9 +41,19 @@ def downscale(gray: np.ndarray, scale: float) -> np.ndarray:
     """Grayscale frames (N, H, W) resized by `scale` (area averaging); as they are at scale 1."""
     if scale == 1.0:
         return gray
-    h, w = gray.shape[-2:]
-    size = (max(int(round(w * scale)), 8), max(int(round(h * scale)), 8))
+    size = _scaled_size(*gray.shape[-2:], scale)
     return np.stack([cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in gray])
+
+
+def _scaled_size(h: int, w: int, scale: float) -> tuple[int, int]:
+    """cv2's (width, height) of an image resized by `scale`, at least 8 px a side."""
+    return max(int(round(w * scale)), 8), max(int(round(h * scale)), 8)
+
+
+def downscale_flow(flow: np.ndarray, scale: float) -> np.ndarray:
+    """A flow (H, W, 2) in full-size pixels at the size `downscale` gives its frames, in their pixels (area
+    averaging: SpyNet's training target)."""
+    return cv2.resize(flow, _scaled_size(*flow.shape[:2], scale), interpolation=cv2.INTER_AREA) * np.float32(scale)
 
 
 def upscale_flows(flows: np.ndarray, h: int, w: int) -> np.ndarray:

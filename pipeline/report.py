@@ -405,7 +405,25 @@ def flow_table(params: dict, res, published: dict) -> list[str]:
             f"on frames resized by {params['flow']['farneback']['scale']}, SpyNet by "
             f"{params['flow']['spynet']['scale']} (the thesis: full size).", "",
             table(["setting", "flow", "val EPE in masks (px)", "val EPE over frame (px)", "ms per pair",
-                   "npz kB per sim"], rows), ""]
+                   "npz kB per sim"], rows), "", *spynet_floor_note(params, res), ""]
+
+
+def spynet_floor_note(params: dict, res) -> list[str]:
+    """How the true flow resized to SpyNet's scale and back compares with Farnebäck (experiments/choices.json)."""
+    floor = ((res.choices() or {}).get("spynet_floor") or {}).get("settings", {})
+    fb = {s: (res.flow(s, "farneback") or {}).get("flow_epe", {}).get("val") for s in params["grid"]["settings"]}
+    if not floor or not all(fb.values()):
+        return []
+    lines = []
+    for name, by in floor.items():
+        if name.startswith("scale "):
+            above = [s for s in fb if s in by and by[s]["mask"] > fb[s]["mask"]]
+            lines.append(f"- SpyNet at {name}: the true flow resized down and back, with no network, has val EPE "
+                         f"{' / '.join(fmt(by[s]['mask'], 3) for s in fb if s in by)} px in the masks, above "
+                         f"Farnebäck's in {len(above)} of {len(fb)} settings"
+                         + (f" ({', '.join(above)})." if above else "."))
+    return ["What the resize alone costs SpyNet (`python -m experiments.choices --only spynet_floor`, measured at "
+            f"{res.choices()['spynet_floor']['commit']}; settings {' / '.join(fb)}):", "", *lines]
 
 
 P1 = ("position_1", "position error at step 1 (px)", 3)
@@ -433,10 +451,18 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
     spynet = (ch or {}).get("spynet", {})
     for name, r in spynet.get("settings", {}).items():
         trained = f"trained in {r['train_s']:.0f} s, " if r.get("train_s") else "the train_spynet stage's, "
-        rows.append([f"SpyNet {name} (`flow.spynet`; {trained}{fmt(r['ms_per_pair'], 1)} ms a pair; measured at "
-                     f"{spynet['commit']})",
+        learned = (f"; levels that learned: {', '.join(map(str, r['learned_levels'])) or 'none'}"
+                   if "learned_levels" in r else "")
+        rows.append([f"SpyNet {name} (`flow.spynet`; {trained}{fmt(r['ms_per_pair'], 1)} ms a pair{learned}; "
+                     f"measured at {spynet['commit']})",
                      "SpyNet EPE in the sphere masks, val (px)",
                      " / ".join(fmt(r["epe"][s]["mask"], 3) for s in settings if s in r["epe"])])
+    floor = (ch or {}).get("spynet_floor", {})
+    for name, by in floor.get("settings", {}).items():
+        what = ("the zero flow (a SpyNet whose output died)" if name == "zero flow" else
+                f"the true flow resized to {name} and back, as SpyNet's target and output are (no network)")
+        rows.append([f"{what}; measured at {floor['commit']}", "EPE in the sphere masks, val (px)",
+                     " / ".join(fmt(by[s]["mask"], 3) for s in settings if s in by)])
     default = {s: res.training(s, "farneback") for s in settings}
     if all(default.values()):
         rows.append(["the default regime (README)", "CNN alone, val accuracy (farneback, buffer_flow)",
@@ -511,8 +537,9 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
     out += [f"Values per setting ({' / '.join(settings)}):", "", table(["constant", "val number", "value"], rows), "",
             "Not tuned on any split: the detectors' thresholds (set from the geometry: a circle's fit residual, the "
             "sizes a set can hold), the evidence's floors (how far one measurement may outweigh the CNN), SpyNet's "
-            "scale (chosen for cost; the SpyNet rows above say what twice it buys; its iterations are the val "
-            "EPE's lowest of those rows), and the profile's sizes (the time budget).", ""]
+            "scale (chosen for cost; the SpyNet rows above say what twice it buys, and the resized true flow what "
+            "no training at a scale undoes; its iterations and schedule are the val EPE's lowest of those rows), "
+            "and the profile's sizes (the time budget).", ""]
     return out
 
 

@@ -270,6 +270,9 @@ def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_si
     return out
 
 
+SCHEDULES = ("constant", "cosine")  # the learning rate within a level (train_spynet)
+
+
 def _level_batch(model: SpyNet, k: int, images1, images2, flows, weights, idx, device, crop: int, gen):
     """Level k's training inputs for the pairs idx: image 1, image 2 warped by the coarser levels' flow
     (upsampled), that flow, the truth at level k's scale and the loss weights, cut to a random crop
@@ -297,10 +300,16 @@ def _level_batch(model: SpyNet, k: int, images1, images2, flows, weights, idx, d
     return parts
 
 
+def _weighted(epe: torch.Tensor, wt: torch.Tensor | None) -> torch.Tensor:
+    """The mean end-point error, weighted per pixel by wt (N, 1, H, W) if given."""
+    return epe.mean() if wt is None else (wt[:, 0] * epe).sum() / wt.sum().clamp_min(1e-8)
+
+
 def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows: np.ndarray,
                  levels_iterations: list[int], batch_size: int, lr: float, seed: int,
                  progress: bool = True, weights: np.ndarray | None = None,
-                 warm_start: bool = True, crop: int = 0) -> list[float]:
+                 warm_start: bool = True, crop: int = 0, schedule: str = "constant",
+                 passthrough: list[float] | None = None) -> list[float]:
     """Train level by level, coarse to fine, as the paper did; returns the per-iteration loss.
 
     Level k's Basic learns alone (coarser levels frozen, finer ones not run) at its own
@@ -315,7 +324,13 @@ def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows:
     crop: a level larger than this trains on a random crop of it (after the coarser levels
     ran on the whole image, so large motions still come from full-image context): the
     fine levels cost the most and learn a local correction.
+    schedule: "constant" keeps lr for a whole level; "cosine" decays it to 0 over the level's
+    iterations.
+    passthrough: if a list, gets each iteration's loss of the coarser levels' flow alone (the level's
+    residual zero) on the same batch: a level whose loss ends no lower learned nothing.
     """
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule: expected one of {', '.join(SCHEDULES)}, got {schedule!r}")
     _check_frames(images1, images2)
     n, h, w = images1.shape[:3]
     if flows.shape != (n, h, w, 2):
@@ -339,16 +354,23 @@ def train_spynet(model: SpyNet, images1: np.ndarray, images2: np.ndarray, flows:
         model.requires_grad_(False)
         basic = model.netBasic[k].requires_grad_(True)
         optimiser = torch.optim.Adam(basic.parameters(), lr=lr)
+        decay = (torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, T_max=iterations)
+                 if schedule == "cosine" else None)
         for _ in tqdm(range(iterations), desc=f"spynet level {k}", disable=not progress):
             idx = torch.randint(n, (batch_size,), generator=gen).numpy()
             one, warped, up, target, wt = _level_batch(model, k, images1, images2, flows, weights, idx, device,
                                                        crop, gen)
             pred = up + basic(torch.cat([one, warped, up], dim=1))
             epe = torch.sqrt(((pred - target) ** 2).sum(dim=1) + 1e-8)  # eps: finite gradient at 0
-            loss = epe.mean() if wt is None else (wt[:, 0] * epe).sum() / wt.sum().clamp_min(1e-8)
+            loss = _weighted(epe, wt)
+            if passthrough is not None:
+                with torch.no_grad():
+                    passthrough.append(_weighted(torch.sqrt(((up - target) ** 2).sum(dim=1) + 1e-8), wt).item())
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
+            if decay is not None:
+                decay.step()
             history.append(loss.item())
     model.requires_grad_(True)
     model.eval()

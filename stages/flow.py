@@ -47,18 +47,25 @@ def epe_sums(sim, at: dict, pairs: np.ndarray, forward: np.ndarray, backward: np
     return sums
 
 
-def sim_flows(sim_dir: Path, setting: str, split: str, params: dict, method: str, model=None):
-    """The flows one simulation's windows need: (starts, pairs, forward, backward, EPE sums; zeros in the train
-    split, where no masks are read). backward is empty in a split outside flow.backward_splits."""
-    buf, fp = params["buffer"], params["flow"]
+def window_pairs(sim_dir: Path, setting: str, split: str, params: dict, with_masks: bool):
+    """One simulation's window starts, the buffer's frame pairs (their first frames), the simulation read at
+    those frames and {frame: index in it}."""
+    buf = params["buffer"]
     info = load_info(sim_dir)
-    starts = window_starts(params["seed"], setting, split, int(info["index"]), int(fp["windows"][split]),
+    starts = window_starts(params["seed"], setting, split, int(info["index"]), int(params["flow"]["windows"][split]),
                            int(info["num_frames"]), int(buf["q"]), int(buf["future"]))
     pairs = buffer_pairs(starts, int(buf["q"]))
     ids = sorted(set(pairs.tolist()) | set((pairs + 1).tolist()))
+    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=with_masks)
+    return starts, pairs, sim, {j: k for k, j in enumerate(ids)}
+
+
+def sim_flows(sim_dir: Path, setting: str, split: str, params: dict, method: str, model=None):
+    """The flows one simulation's windows need: (starts, pairs, forward, backward, EPE sums; zeros in the train
+    split, where no masks are read). backward is empty in a split outside flow.backward_splits."""
+    fp = params["flow"]
     scored = split in SCORED_SPLITS
-    sim = load_simulation(sim_dir, frame_ids=ids, with_masks=scored)
-    at = {j: k for k, j in enumerate(ids)}
+    starts, pairs, sim, at = window_pairs(sim_dir, setting, split, params, with_masks=scored)
     g = gray(sim.frames)
     a, b = g[[at[int(x)] for x in pairs]], g[[at[int(x) + 1] for x in pairs]]
     forward = pair_flows(method, a, b, fp, model)

@@ -7,6 +7,7 @@ those weights; otherwise it trains SpyNet coarse to fine on the train splits aga
 from __future__ import annotations
 
 import json
+import sys
 import zlib
 from pathlib import Path
 
@@ -16,9 +17,9 @@ import torch
 
 from pipeline.atomic import write_text
 from pipeline.dataset import load_info, load_simulation, sim_dirs
-from pipeline.errors import DataError
-from pipeline.flow import downscale, gray, ground_truth_flow
-from pipeline.spynet import SpyNet, load_weights, save_checkpoint, train_spynet
+from pipeline.errors import ConfigError, DataError
+from pipeline.flow import downscale, downscale_flow, gray, ground_truth_flow
+from pipeline.spynet import SCHEDULES, SpyNet, load_weights, save_checkpoint, train_spynet
 from stages import paths
 from stages.common import parallel_map, stage_args
 
@@ -37,9 +38,8 @@ def spynet_pairs(sim_dir: Path, firsts: np.ndarray, scale: float, moving_weight:
             x, y, f, m = g[at[src]], g[at[dst]], gt, (sim.masks[at[src]] > 0).astype(np.float32)
             if scale != 1.0:  # the frames as spynet_flows resizes them, the truth to match
                 x, y = downscale(np.stack([x, y]), scale)
-                size = x.shape[::-1]
-                f = cv2.resize(f, size, interpolation=cv2.INTER_AREA) * np.float32(scale)
-                m = cv2.resize(m, size, interpolation=cv2.INTER_AREA)
+                f = downscale_flow(f, scale)
+                m = cv2.resize(m, x.shape[::-1], interpolation=cv2.INTER_AREA)
             out.append((x, y, f, 1.0 + (moving_weight - 1.0) * m))
     return out
 
@@ -71,20 +71,53 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
     return rgb(ones), rgb(twos), np.stack(flows).astype(np.float32), np.stack(weights).astype(np.float32)
 
 
+def trained_spynet(params: dict, sims_root: Path, progress: bool = True) -> tuple[SpyNet, dict]:
+    """SpyNet trained as flow.spynet.train says on the train splits (experiments/choices.py trains its variants
+    here too), and what train.json records: the pairs, the loss per iteration and, per level, the mean loss
+    over its last tenth of iterations beside that of the coarser levels' flow alone on the same batches."""
+    sp = params["flow"]["spynet"]
+    tr = sp["train"]
+    torch.manual_seed(int(params["seed"]))  # the initial weights too: the same params give the same SpyNet
+    model = SpyNet(levels=int(sp["levels"]))
+    ones, twos, flows, weights = spynet_training_set(params, sims_root, progress)
+    its, alone = [int(i) for i in tr["iterations"]], []
+    history = train_spynet(model, ones, twos, flows, its, int(tr["batch_size"]), float(tr["lr"]),
+                           int(params["seed"]), progress=progress, weights=weights, crop=int(tr["crop"]),
+                           schedule=str(tr["schedule"]), passthrough=alone)
+    levels, end = [], 0
+    for n in its:
+        end += n
+        tail = slice(end - max(1, n // 10), end) if n else slice(0, 0)
+        levels.append({"iterations": n, "loss": float(np.mean(history[tail])) if n else None,
+                       "coarser_flow_alone": float(np.mean(alone[tail])) if n else None})
+    return model, {"source": "trained", "pairs": len(ones), "final_loss": history[-1] if history else None,
+                   "levels": levels, "loss": history}
+
+
+def learned_levels(levels: list[dict]) -> list[int]:
+    """The levels whose loss ended below 0.9x that of the coarser levels' flow alone. On the default data only
+    the two finest (32 and 64 px) ever do; where neither does, SpyNet's flow is about zero (on val: twice the
+    default iterations, or the cosine schedule)."""
+    return [k for k, lv in enumerate(levels) if lv["loss"] is not None and lv["loss"] < 0.9 * lv["coarser_flow_alone"]]
+
+
 def main(argv: list[str]) -> None:
     args, params = stage_args(__doc__, argv, sims=str(paths.SIMS), out=str(paths.SPYNET.parent))
     sp = params["flow"]["spynet"]
-    torch.manual_seed(int(params["seed"]))  # the initial weights too: the same params give the same SpyNet
-    model = SpyNet(levels=int(sp["levels"]))
     if sp["weights"]:
-        load_weights(model, sp["weights"])
-        history, summary = [], {"source": str(sp["weights"])}
+        torch.manual_seed(int(params["seed"]))
+        model = load_weights(SpyNet(levels=int(sp["levels"])), sp["weights"])
+        summary = {"source": str(sp["weights"]), "loss": []}
     else:
-        tr = sp["train"]
-        ones, twos, flows, weights = spynet_training_set(params, Path(args.sims))
-        history = train_spynet(model, ones, twos, flows, [int(i) for i in tr["iterations"]], int(tr["batch_size"]),
-                               float(tr["lr"]), int(params["seed"]), weights=weights, crop=int(tr["crop"]))
-        summary = {"source": "trained", "pairs": len(ones), "final_loss": history[-1] if history else None}
+        if sp["train"]["schedule"] not in SCHEDULES:  # before the training set is read
+            raise ConfigError(f"flow.spynet.train.schedule: expected one of {', '.join(SCHEDULES)}, "
+                              f"got {sp['train']['schedule']!r}")
+        model, summary = trained_spynet(params, Path(args.sims))
+        finest = summary["levels"][-1]
+        if finest["iterations"] and learned_levels(summary["levels"])[-1:] != [len(summary["levels"]) - 1]:
+            print(f"warning: SpyNet's finest level learned nothing (loss {finest['loss']}, the coarser levels' flow "
+                  f"alone {finest['coarser_flow_alone']}): its flow is about the coarser levels'; see "
+                  "flow.spynet.train.iterations in conf/config.yaml", file=sys.stderr)
     out = Path(args.out)
     save_checkpoint(out / paths.SPYNET.name, model, float(sp["scale"]))
-    write_text(out / "train.json", json.dumps({**summary, "loss": history}, indent=1))
+    write_text(out / "train.json", json.dumps(summary, indent=1))

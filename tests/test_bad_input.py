@@ -85,6 +85,16 @@ def test_an_unknown_spin_is_refused_before_any_work(smoke_params, tmp_path):
     assert r.stderr.strip().splitlines()[-1] == "error: evaluate.spin: expected one of launch, rolling, got 'sideways'"
 
 
+def test_an_unknown_spynet_schedule_is_refused_before_any_work(params, tmp_path):
+    params["flow"]["spynet"]["train"]["schedule"] = "step"
+    r = run_stage("train_spynet", "--params", str(write_params(tmp_path / "params.yaml", params)),
+                  "--sims", str(tmp_path / "no-sims"), "--out", str(tmp_path / "spynet"), cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == ("error: flow.spynet.train.schedule: expected one of constant, cosine, "
+                                                 "got 'step'")
+    assert not (tmp_path / "spynet").exists()
+
+
 @pytest.mark.parametrize("part,value,message", [("detector", "hough", "expected one of ours, thesis, got 'hough'"),
                                                 ("fit", "quadratic", "expected one of buffer, last, got 'quadratic'"),
                                                 ("calibrate", "yes", "expected one of True, False, got 'yes'"),

@@ -96,6 +96,9 @@ def test_retrained_spynet_is_the_same_spynet(repo):
     """Seeded from params alone, initial weights included: a forced rerun changes no output, so nothing after it reruns."""
     dvc("repro", "--force", "--single-item", "train_spynet", cwd=repo)
     assert json.loads(dvc("status", "--json", cwd=repo)) == {}
+    levels = json.loads((repo / "models" / "spynet" / "train.json").read_text())["levels"]
+    assert [lv["iterations"] for lv in levels] == SMOKE["flow"]["spynet"]["train"]["iterations"]
+    assert all(lv["loss"] > 0 and lv["coarser_flow_alone"] > 0 for lv in levels)
 
 
 def test_changing_lr_touches_only_train_evaluate_report(repo):
@@ -167,9 +170,16 @@ def test_the_choices_experiment_measures_on_val(repo):
         assert all(set(r) == {"false", "true"} for r in out["calibrate"]["settings"].values())
         spynet = out["spynet"]["settings"]
         assert set(spynet) == {"as configured", "iterations x0.25", "iterations x0.5", "iterations x2",
-                               "scale x2, iterations x0.25"} and all(r["ms_per_pair"] > 0 for r in spynet.values())
+                               "scale x2, iterations x0.25", "iterations 1600 x3, 1200 x3 (the default until 2026-12)",
+                               "schedule cosine"}
+        assert all(r["ms_per_pair"] > 0 and set(r["learned_levels"]) <= set(range(6)) for r in spynet.values())
         assert spynet["as configured"]["train_s"] is None and all(r["train_s"] > 0 for n, r in spynet.items()
                                                                    if n != "as configured")
+        # smoke's SpyNet runs at 0.5: the true flow through the resize at twice that, 1.0, is the true flow
+        floor = out["spynet_floor"]["settings"]
+        assert set(floor) == {"zero flow", "scale 0.5", "scale 1"}
+        for s in settings:
+            assert floor["zero flow"][s]["mask"] > floor["scale 0.5"][s]["mask"] > floor["scale 1"][s]["mask"] == 0
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):
             assert r["spheres"] > 0 and 0 <= r["ours"] <= 1 and 0 <= r["thesis"] <= 1
         # the configured SpyNet is the train_spynet stage's: its val EPE is the flow stage's

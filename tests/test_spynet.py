@@ -134,9 +134,12 @@ def test_training_learns_translations(one_thread):
     before = endpoint_errors(flow_pairs(model, ones, twos), flows).mean()
     zero = endpoint_errors(np.zeros_like(flows), flows).mean()
     # Level 0 is cheap and learns from scratch; the finer ones start from it (warm_start).
-    history = train_spynet(model, ones, twos, flows, [300, 30, 10], batch_size=8, lr=3e-4, seed=0, progress=False)
+    alone = []
+    history = train_spynet(model, ones, twos, flows, [300, 30, 10], batch_size=8, lr=3e-4, seed=0, progress=False,
+                           passthrough=alone)
     after = endpoint_errors(flow_pairs(model, ones, twos), flows).mean()
-    assert len(history) == 340 and np.isfinite(history).all()
+    assert len(history) == len(alone) == 340 and np.isfinite(history).all()
+    assert np.mean(history[270:300]) < 0.5 * np.mean(alone[270:300])  # level 0 beats the zero flow, its coarser
     assert after < 0.5 * zero and after < 0.5 * before, (zero, before, after)
 
 
@@ -174,6 +177,26 @@ def test_training_is_deterministic(one_thread):
     other = SpyNet(levels=2)
     train_spynet(other, ones, twos, flows, [3, 3], batch_size=4, lr=1e-3, seed=8, progress=False)
     assert not torch.equal(other.state_dict()["netBasic.1.netBasic.8.weight"], states[0]["netBasic.1.netBasic.8.weight"])
+
+
+def test_the_cosine_schedule_starts_each_level_at_lr_and_decays_within_it(one_thread):
+    """One iteration a level runs at lr alone (the decay restarts at every level), so it is the constant schedule
+    bit for bit; with more iterations the later steps are smaller, and the cosine's weights end nearer the
+    first step's than the constant's."""
+    ones, twos, flows = shifted_pairs(8, 32, seed=4)
+
+    def weights(iterations, schedule):
+        torch.manual_seed(5)
+        model = SpyNet(levels=2)
+        train_spynet(model, ones, twos, flows, iterations, 4, 1e-3, 0, progress=False, schedule=schedule)
+        return torch.cat([p.detach().flatten() for p in model.netBasic[1].parameters()])
+
+    assert torch.equal(weights([1, 1], "cosine"), weights([1, 1], "constant"))
+    first = weights([1, 1], "constant")
+    moved = {s: (weights([1, 6], s) - first).norm() for s in ("constant", "cosine")}
+    assert 0 < moved["cosine"] < moved["constant"], moved
+    with pytest.raises(ValueError, match="schedule: expected one of constant, cosine, got 'step'"):
+        train_spynet(SpyNet(levels=2), ones, twos, flows, [1, 1], 4, 1e-3, 0, progress=False, schedule="step")
 
 
 def test_train_spynet_without_train_simulations_fails_in_one_line(tmp_path):
