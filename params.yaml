@@ -124,7 +124,7 @@ flow:
       - 1200
       batch_size: 4
       lr: 0.0003
-      schedule: constant
+      schedule: cosine
       moving_weight: 10
 train:
   epochs: 1

@@ -69,11 +69,11 @@ flow:
       pairs_per_sim: 6  # consecutive-frame pairs per simulation, both directions
       crop: 48          # levels larger than this train on a random crop (pixels at SpyNet scale); 0: never
       iterations: [100, 100, 100, 100, 2400, 1200]  # per level, coarse to fine: only the 32 and 64 px levels
-                        # learn (models/spynet/train.json); val mask EPE 0.56-0.86 px, 0.57-0.96 at 1600 x3, 1200 x3
-                        # (experiments/choices.json)
+                        # learn (models/spynet/train.json); val mask EPE 0.52-0.84 px, 0.57-0.96 at 1600 x3, 1200 x3
+                        # with a constant lr (experiments/choices.json)
       batch_size: 4
       lr: 0.0003
-      schedule: constant  # the lr within each level: constant | cosine (decays to 0 over the level's iterations)
+      schedule: cosine  # the lr within each level: constant | cosine (decays to 0 over the level's iterations)
       moving_weight: 10 # loss weight of sphere pixels against background pixels
 
 # The label classifier (thesis section 4.4): ResNet18, SGD, polynomial decay.

@@ -345,7 +345,8 @@ def spynet_variants(params: dict) -> dict:
     out.update({f"iterations x{k:g}": {"iterations": [max(1, round(k * i)) for i in its]} for k in (0.25, 0.5, 2)})
     out["scale x2, iterations x0.25"] = {"scale": 2 * float(params["flow"]["spynet"]["scale"]),
                                          **out["iterations x0.25"]}
-    out["iterations 1600 x3, 1200 x3 (the default until 2026-12)"] = {"iterations": [1600] * 3 + [1200] * 3}
+    out["iterations 1600 x3, 1200 x3, schedule constant (the default until 2026-12)"] = {
+        "iterations": [1600] * 3 + [1200] * 3, "schedule": "constant"}
     other = next(s for s in SCHEDULES if s != tr["schedule"])
     out[f"schedule {other}"] = {"schedule": other}
     return out

@@ -170,8 +170,9 @@ def test_the_choices_experiment_measures_on_val(repo):
         assert all(set(r) == {"false", "true"} for r in out["calibrate"]["settings"].values())
         spynet = out["spynet"]["settings"]
         assert set(spynet) == {"as configured", "iterations x0.25", "iterations x0.5", "iterations x2",
-                               "scale x2, iterations x0.25", "iterations 1600 x3, 1200 x3 (the default until 2026-12)",
-                               "schedule cosine"}
+                               "scale x2, iterations x0.25",
+                               "iterations 1600 x3, 1200 x3, schedule constant (the default until 2026-12)",
+                               "schedule constant"}
         assert all(r["ms_per_pair"] > 0 and set(r["learned_levels"]) <= set(range(6)) for r in spynet.values())
         assert spynet["as configured"]["train_s"] is None and all(r["train_s"] > 0 for n, r in spynet.items()
                                                                    if n != "as configured")
