@@ -199,6 +199,15 @@ def test_the_cosine_schedule_starts_each_level_at_lr_and_decays_within_it(one_th
         train_spynet(SpyNet(levels=2), ones, twos, flows, [1, 1], 4, 1e-3, 0, progress=False, schedule="step")
 
 
+def test_a_level_learned_only_where_its_loss_fell_a_tenth_below_the_coarser_flow_alone():
+    from stages.train_spynet import learned_levels
+
+    levels = [{"loss": 0.0016, "coarser_flow_alone": 0.0015},  # no better than the zero flow (the coarse levels here)
+              {"loss": 0.064, "coarser_flow_alone": 0.139}, {"loss": 0.091, "coarser_flow_alone": 0.1},
+              {"loss": None, "coarser_flow_alone": None}]  # 0 iterations
+    assert learned_levels(levels) == [1]
+
+
 def test_train_spynet_without_train_simulations_fails_in_one_line(tmp_path):
     from tests.conftest import ROOT, run_stage
 
