@@ -537,9 +537,10 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
     out += [f"Values per setting ({' / '.join(settings)}):", "", table(["constant", "val number", "value"], rows), "",
             "Not tuned on any split: the detectors' thresholds (set from the geometry: a circle's fit residual, the "
             "sizes a set can hold), the evidence's floors (how far one measurement may outweigh the CNN), SpyNet's "
-            "scale (chosen for cost; the SpyNet rows above say what twice it buys, and the resized true flow what "
-            "no training at a scale undoes; its iterations and schedule are the val EPE's lowest of those rows), "
-            "and the profile's sizes (the time budget).", ""]
+            "scale and its number of iterations (chosen for cost: the SpyNet rows above say what twice each buys, "
+            "and the resized true flow what no training at a scale undoes; its schedule and how its iterations "
+            "are split between the levels are the val EPE's lowest of those rows at the same cost), and the "
+            "profile's sizes (the time budget).", ""]
     return out
 
 
