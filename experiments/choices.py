@@ -123,9 +123,9 @@ def spynet_floor(params: dict, settings) -> dict:
     from stages.common import parallel_map
 
     scale = float(params["flow"]["spynet"]["scale"])
+    scales = sorted({scale, min(1.0, 2 * scale)})  # one scale where SpyNet already runs at full size
     out = {}
     for setting in settings:
-        scales = (scale, min(1.0, 2 * scale))
         jobs = [(d, setting, params, scales) for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
         for sums in parallel_map(resized_truth, jobs, params["parallel"], f"resized truth {setting}", False):
             for name, x in sums.items():
