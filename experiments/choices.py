@@ -305,31 +305,49 @@ def ablation(params: dict, settings) -> dict:
     return out
 
 
-def sliding_band(params: dict, settings, bands=(1.0, 1.25, 1.5, 2.0)) -> dict:
-    """Ours on the val windows (farneback) with each `pipeline.motion.SLIDING_BAND` (a module constant: the
-    simulations are scored in this process, where it is set): the position error at steps 1 and 20 and the
-    velocity error at step 1, each setting."""
-    import pipeline.motion
+def module_constant(params: dict, settings, module: str, name: str, values, row) -> dict:
+    """Ours on the val windows (farneback) with each value of a module constant (set in this process, where the
+    simulations are scored: one worker): {setting: {value: row(ours' metrics)}}."""
+    import importlib
+
     import stages.evaluate
     from stages.evaluate import evaluate_split
 
-    out, chosen = {}, pipeline.motion.SLIDING_BAND
+    mod = importlib.import_module(module)
+    out, chosen = {}, getattr(mod, name)
     p = copy.deepcopy(params)
     p["parallel"]["n_jobs"] = 1
     try:
-        for band in bands:
-            pipeline.motion.SLIDING_BAND = band
-            stages.evaluate._DEANIMATORS.clear()  # their Replays hold the band
+        for value in values:
+            setattr(mod, name, value)
+            stages.evaluate._DEANIMATORS.clear()  # a Replay holds SLIDING_BAND
             for setting in settings:
                 scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
-                m = scores["ours"].metrics(mm)
-                out.setdefault(setting, {})[str(band)] = {"position_1": m["position_error"]["1"]["mean"],
-                                                          "velocity_1": m["velocity_error"]["1"]["mean"],
-                                                          "position_20": m["position_error"]["20"]["mean"]}
+                out.setdefault(setting, {})[str(value)] = row(scores["ours"].metrics(mm))
     finally:
-        pipeline.motion.SLIDING_BAND = chosen
+        setattr(mod, name, chosen)
         stages.evaluate._DEANIMATORS.clear()
     return out
+
+
+def _steps(m: dict) -> dict:
+    return {"position_1": m["position_error"]["1"]["mean"], "velocity_1": m["velocity_error"]["1"]["mean"],
+            "position_20": m["position_error"]["20"]["mean"]}
+
+
+def sliding_band(params: dict, settings, bands=(1.0, 1.25, 1.5, 2.0)) -> dict:
+    """Ours with each `pipeline.motion.SLIDING_BAND`: the position error at steps 1 and 20 and the velocity error
+    at step 1, each setting."""
+    return module_constant(params, settings, "pipeline.motion", "SLIDING_BAND", bands, _steps)
+
+
+def accel_sd(params: dict, settings, values=(0.05, 0.075, 0.1, 0.15)) -> dict:
+    """Ours with each `pipeline.evidence.ACCEL_SD` (the noise the evidence expects of a second difference of
+    our centres) and the configured one: the label accuracy and the position errors, each setting."""
+    from pipeline.evidence import ACCEL_SD
+
+    return module_constant(params, settings, "pipeline.evidence", "ACCEL_SD", sorted({*values, ACCEL_SD}),
+                           lambda m: {"label_accuracy": m["label_accuracy"], **_steps(m)})
 
 
 def spynet_variants(params: dict) -> dict:
@@ -353,6 +371,7 @@ def spynet_variants(params: dict) -> dict:
 
 
 ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
+        "accel_sd": accel_sd,
         "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
         "spynet_floor": spynet_floor}  # `--only`
 
@@ -398,6 +417,7 @@ def main() -> None:
         "spin": {"commit": commit(), "settings": spin_choice(params, settings)},
         "ablation": {"commit": commit(), "parts": list(PARTS), "settings": ablation(params, settings)},
         "sliding_band": {"commit": commit(), "settings": sliding_band(params, settings)},
+        "accel_sd": {"commit": commit(), "settings": accel_sd(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

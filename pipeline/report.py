@@ -13,6 +13,7 @@ import numpy as np
 from pipeline.cnn_inputs import INPUTS, MAIN_INPUT
 from pipeline.deanimate import ESTIMATORS
 from pipeline.evaluation import REPORT_STEPS
+from pipeline.evidence import ACCEL_SD, CHROMA_SD, OTHER, RADIUS_SD, SLIPPING
 from pipeline.motion import SLIDING_BAND
 from pipeline.scene import SCORED_SPLITS
 
@@ -513,6 +514,13 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                      f"ours' val {what}: at {' / '.join(values)} x mu_l g",
                      " / ".join(", ".join(fmt(band["settings"][s][v][key], digits) for v in values)
                                 for s in settings if s in band["settings"])])
+    accel = (ch or {}).get("accel_sd")
+    for key, what, digits in (("label_accuracy", "label accuracy", 3), P20) if accel else ():
+        values = sorted(next(iter(accel["settings"].values())), key=float)
+        rows.append([f"`ACCEL_SD` {ACCEL_SD} px/frame² (pipeline/evidence.py; measured at {accel['commit']})",
+                     f"ours' val {what}: at {' / '.join(values)} px/frame²",
+                     " / ".join(", ".join(fmt(accel["settings"][s][v][key], digits) for v in values)
+                                for s in settings if s in accel["settings"])])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
             rows.append([f"training the CNN on our proposals only ({setting}, {flow})",
@@ -520,23 +528,24 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                          "detector's circles: accuracy", f"{fmt(r['ours'], 3)} / {fmt(r['thesis'], 3)}"])
     pm = {s: (res.proposals(s, "farneback") or {}).get("val", {}).get("ours") for s in settings}
     if all(pm.values()):
-        rows.append(["`RADIUS_SD` 0.5 px (pipeline/evidence.py)", "our circles' radius error, val (px)",
+        rows.append([f"`RADIUS_SD` {RADIUS_SD} px (pipeline/evidence.py)", "our circles' radius error, val (px)",
                      " / ".join(fmt(pm[s]["radius_error_px"]["mean"], 3) for s in settings)])
-        rows.append(["`ACCEL_SD` 0.1 px/frame² (pipeline/evidence.py)",
+        rows.append([f"`ACCEL_SD` {ACCEL_SD} px/frame² (pipeline/evidence.py)",
                      "√6 x our centres' error, val: a second difference's noise (px/frame²)",
                      " / ".join(fmt(6 ** 0.5 * pm[s]["centre_error_px"]["mean"], 3) for s in settings)])
     ev = (ch or {}).get("evidence", {})
     if ev:
-        rows.append(["`CHROMA_SD` 0.02 (pipeline/evidence.py)", "our colours' chromaticity error, val: mean, 95th pct",
+        rows.append([f"`CHROMA_SD` {CHROMA_SD} (pipeline/evidence.py)", "our colours' chromaticity error, val: mean, 95th pct",
                      " / ".join(f"{fmt(ev[s]['chroma_error']['mean'], 3)}, {fmt(ev[s]['chroma_error']['p95'], 3)}"
                                 for s in settings if s in ev)])
-        rows.append(["`SLIPPING` 0.1 (pipeline/evidence.py)", "share of spheres slipping at t+q, val",
+        rows.append([f"`SLIPPING` {SLIPPING} (pipeline/evidence.py)", "share of spheres slipping at t+q, val",
                      " / ".join(fmt(ev[s]["slipping_share"], 3) for s in settings if s in ev)])
-        rows.append(["`OTHER` 0.05 (pipeline/evidence.py)", "share of windows with a collision in the buffer, val",
+        rows.append([f"`OTHER` {OTHER} (pipeline/evidence.py)", "share of windows with a collision in the buffer, val",
                      " / ".join(fmt(ev[s]["collision_windows_share"], 3) for s in settings if s in ev)])
     out += [f"Values per setting ({' / '.join(settings)}):", "", table(["constant", "val number", "value"], rows), "",
             "Not tuned on any split: the detectors' thresholds (set from the geometry: a circle's fit residual, the "
-            "sizes a set can hold), the evidence's floors (how far one measurement may outweigh the CNN), SpyNet's "
+            "sizes a set can hold) and our circle refinement's margins (`EDGE_SOFTNESS` in pipeline/detection.py: "
+            "what the renderer's tessellated outline is off a circle, on spheres rendered apart from every split), the evidence's floors (how far one measurement may outweigh the CNN), SpyNet's "
             "scale and its number of iterations (chosen for cost: the SpyNet rows above say what twice each buys, "
             "and the resized true flow what no training at a scale undoes; its schedule and how its iterations "
             "are split between the levels are the val EPE's lowest of those rows at the same cost), and the "

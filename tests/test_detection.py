@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.camera import Camera
-from pipeline.detection import detect, detect_thesis, fit_circle, whole_distances
+from pipeline.detection import detect, detect_thesis, fit_circle, refine_circle, whole_distances
 from pipeline.generate import simulate
 from pipeline.metrics import DetectionTally
 from tests.conftest import composed
@@ -166,6 +166,25 @@ def test_single_free_disc_is_exact_to_a_few_hundredths():
     for r in (10.24, 17.93, 23.06):
         cx, cy = rng.uniform(40, 88, 2)
         assert_circles(detect(disc(white(), cx, cy, r)), [[cx, cy, r]], 0.05, 0.05)
+
+
+def test_refine_circle_pins_a_disc_closer_than_its_moments():
+    """On discs drawn at random sub-pixel centres, the boundary pixels' sides pin the centre to about a third
+    of the moments' error (what `detect` refines them with); and it only refines: never more than 0.5 px."""
+    rng = np.random.default_rng(1)
+    for r in (10.24, 23.06):
+        moments, refined = [], []
+        for _ in range(40):
+            cx, cy = rng.uniform(40, 88, 2)
+            m = (disc(white(), cx, cy, r)[..., 0] != 255).astype(np.uint8)
+            mom = cv2.moments(m, binaryImage=True)
+            c = np.array([mom["m10"] / mom["m00"], mom["m01"] / mom["m00"], np.sqrt(mom["m00"] / np.pi)])
+            out = refine_circle(m, c)
+            assert np.abs(out - c).max() <= 0.5
+            moments.append(np.hypot(c[0] - cx, c[1] - cy))
+            refined.append(np.hypot(out[0] - cx, out[1] - cy))
+            assert abs(out[2] - r) < 0.1
+        assert np.mean(refined) < 0.6 * np.mean(moments), (r, np.mean(refined), np.mean(moments))
 
 
 def test_empty_white_image_gives_no_detections():

@@ -181,6 +181,13 @@ def test_the_choices_experiment_measures_on_val(repo):
         assert set(floor) == {"zero flow", "scale 0.5", "scale 1"}
         for s in settings:
             assert floor["zero flow"][s]["mask"] > floor["scale 0.5"][s]["mask"] > floor["scale 1"][s]["mask"] == 0
+        # ACCEL_SD's sweep scores ours as evaluate does: at the configured value, the ablation's own accuracy
+        from pipeline.evidence import ACCEL_SD
+        for s in settings:
+            accel = out["accel_sd"]["settings"][s]
+            assert {"0.05", "0.1", "0.15", str(ACCEL_SD)} <= set(accel)
+            assert all(0 <= r["label_accuracy"] <= 1 and r["position_20"] >= 0 for r in accel.values())
+            assert accel[str(ACCEL_SD)]["label_accuracy"] == out["ablation"]["settings"][s]["ours"]["label_accuracy"]
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):
             assert r["spheres"] > 0 and 0 <= r["ours"] <= 1 and 0 <= r["thesis"] <= 1
         # the configured SpyNet is the train_spynet stage's: its val EPE is the flow stage's
