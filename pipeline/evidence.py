@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.motion import SMOOTH, buffer_motion
 
 # The motion (friction_likelihood): second differences of the buffer centres, px/frame^2.
-ACCEL_SD = 0.1       # the noise of a second difference of centres good to ~0.04 px
+ACCEL_SD = 0.075     # the noise of a second difference of centres good to ~0.03 px (the val sweep: experiments.choices)
 SLIPPING = 0.1       # share of buffers with a slipping sphere (after the start or a collision)
 OTHER = 0.05         # share the motion model does not explain (a collision, a graze)
 OTHER_RANGE = 20.0   # px/frame^2: the spread of a collision's second difference, in each component
