@@ -618,10 +618,69 @@ def figures_section(params: dict, flow: str) -> list[str]:
             ", ".join(f"[{s}](figures/rollout_{s}.gif)" for s in params["grid"]["settings"]), ""]
 
 
+# The targets our estimator is held to on the default profile (test split, every setting and flow).
+STEP1_BOUND = 0.25          # px and px/frame: position and velocity error at step 1
+HALF_OF_THESIS = 0.5        # step-20 position error over the thesis's estimator's in the same run
+RECON_BOUND = 0.0008        # reconstruction MSE at t+q
+LABEL_BOUNDS = {"friction": 0.90, "mass_friction": 0.90}  # label accuracy; 1.0 elsewhere (size and colour tell)
+MIOU_BOUND = 0.996          # detection mIoU
+TIME_BOUND = 0.050          # s per prediction on this machine's CPU
+
+
+def targets_section(params: dict, res, published: dict) -> list[str]:
+    """Each target, cell by cell: ours, the bound, met or by how much not; for the position targets the reference
+    rollouts at that step (what the rolling assumption alone, and our labels on the true state, cost there)."""
+    k20, rows = STEPS[-1], []
+
+    def row(target, cell, value, bound, higher_better, digits, left="") -> None:
+        met = value >= bound if higher_better else value <= bound
+        gap = "met" if met else f"by {fmt(abs(value - bound), digits)}"
+        rows.append([target, cell, fmt(value, digits), fmt(bound, digits), gap, left])
+
+    def refs(m, k) -> str:
+        r = m["reference"]
+        got = [(n, r[n]["position_error"][k]) for n in ("gt_linear_rolling_spin", "gt_state_cnn_labels")]
+        return ", ".join(f"{n} {fmt(v['mean'], 2)}" for n, v in got if v)
+
+    for s in params["grid"]["settings"]:
+        for flow in params["grid"]["flows"]:
+            m, t = res.eval(s, flow), res.eval(s, flow, estimator="thesis")
+            if not m:
+                continue
+            cell, p20 = f"{s}/{flow}", m["position_error"][k20]
+            if t:
+                row(f"pos {k20} / thesis's estimator's", cell, p20["mean"] / t["position_error"][k20]["mean"],
+                    HALF_OF_THESIS, False, 2, refs(m, k20))
+            ref = m["reference"]["gt_linear_rolling_spin"]["position_error"][k20]
+            if ref:
+                row(f"pos {k20} (px) <= true linear state + rolling spin (stretch)", cell, p20["mean"], ref["mean"],
+                    False, 2, refs(m, k20))
+            row("pos 1 (px)", cell, m["position_error"]["1"]["mean"], STEP1_BOUND, False, 3, refs(m, "1"))
+            row("vel 1 (px/frame)", cell, m["velocity_error"]["1"]["mean"], STEP1_BOUND, False, 3)
+            pub = published["errors"].get(s, {}).get(flow)
+            if pub:
+                row(f"pos {k20} SD (px) <= published", cell, p20["sd"], pub["position_sd"][-1], False, 2,
+                    f"median {fmt(p20['median'], 2)}, 90th percentile {fmt(p20['p90'], 2)}")
+            row("label accuracy", cell, m["label_accuracy"], LABEL_BOUNDS.get(s, 1.0), True, 4)
+            row("reconstruction MSE", cell, m["recon_mse"], RECON_BOUND, False, 4)
+            row("detection mIoU", cell, m["detection"]["miou"], MIOU_BOUND, True, 4)
+            if "inference_s" in m:
+                row("time per prediction (s)", cell, m["inference_s"]["mean"], TIME_BOUND, False, 4)
+    if not rows:
+        return []
+    missed = [r for r in rows if r[4] != "met"]
+    return ["## Targets", "",
+            f"What our estimator is held to (test split, each cell): {len(rows) - len(missed)} of {len(rows)} met. "
+            "The position rows give, at the same step, the reference rollouts of \"Where the error at step 20 comes "
+            "from\": the true linear state with the rolling spin (what the rolling assumption alone costs) and the "
+            "true state with our labels (what our labels cost).", "",
+            table(["target", "cell", "ours", "bound", "met", "the reference rollouts / the tail"], rows), ""]
+
+
 def notes_section(params: dict, res, published: dict) -> list[str]:
     worse = worse_than_thesis(params, res, published)
     behind, even = worse_than_baseline(params, res), undecided(params, res)
-    return (["## Still worse than the thesis", "",
+    return (targets_section(params, res, published) + ["## Still worse than the thesis", "",
              "Every published number (Tables 5.1-5.6) where ours (our estimator, the test split) is worse; "
              "`outside` where our 95% interval excludes the published value, `inside` where it does not (the "
              "published numbers carry their own sampling error, not given).", ""]

@@ -81,11 +81,23 @@ def test_flow_proposals_models_metrics(repo):
 def test_report(repo):
     text = (repo / "reports" / "README.md").read_text()
     for heading in ("Table 5.1", "Table 5.2", "Table 5.3", "Tables 5.4 and 5.5", "Table 5.6", "end-point error",
-                    "Still worse than the thesis", "Where our estimator trails the thesis's estimator",
+                    "Targets", "Still worse than the thesis", "Where our estimator trails the thesis's estimator",
                     "Ours against the thesis's estimator", "Validation beside test", "How choices were made"):
         assert heading in text
     for name in ("position_error.png", "velocity_error.png", "qualitative.png", "rollout_mass.gif"):
         assert (repo / "reports" / "figures" / name).stat().st_size > 1000
+    # the targets table: ours as the metrics hold it, and "met" exactly where ours is on the bound's side
+    section = text.split("## Targets")[1].split("## Still worse")[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in section.splitlines() if line.startswith("| ")][2:]
+    setting, flow = SMOKE["grid"]["settings"][0], SMOKE["grid"]["flows"][0]
+    ours = json.loads((repo / "metrics" / setting / flow / "buffer_flow" / "ours.json").read_text())
+    miou = next(r for r in rows if r[0] == "detection mIoU" and r[1] == f"{setting}/{flow}")
+    assert float(miou[2]) == round(ours["detection"]["miou"], 4)
+    assert {r[1] for r in rows} == {f"{s}/{f}" for s in SMOKE["grid"]["settings"] for f in SMOKE["grid"]["flows"]}
+    for target, _, value, bound, met, _ in rows:
+        if value != bound:
+            higher = target in ("label accuracy", "detection mIoU")
+            assert (met == "met") == ((float(value) > float(bound)) == higher), (target, value, bound, met)
 
 
 def test_second_repro_runs_nothing(repo):
