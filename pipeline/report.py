@@ -507,20 +507,16 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
             rows.append([f"`evaluate.{constant}` (ours; measured at {got['commit']})", f"ours' val {what}: {named}",
                          " / ".join(f"{fmt(by[s][a][key], digits)}, {fmt(by[s][b][key], digits)}"
                                     for s in settings if s in by)])
-    band = (ch or {}).get("sliding_band")
-    for key, what, digits in (P1, P20) if band else ():
-        values = sorted(next(iter(band["settings"].values())), key=float)
-        rows.append([f"`SLIDING_BAND` {SLIDING_BAND} (pipeline/motion.py; measured at {band['commit']})",
-                     f"ours' val {what}: at {' / '.join(values)} x mu_l g",
-                     " / ".join(", ".join(fmt(band["settings"][s][v][key], digits) for v in values)
-                                for s in settings if s in band["settings"])])
-    accel = (ch or {}).get("accel_sd")
-    for key, what, digits in (("label_accuracy", "label accuracy", 3), P20) if accel else ():
-        values = sorted(next(iter(accel["settings"].values())), key=float)
-        rows.append([f"`ACCEL_SD` {ACCEL_SD} px/frame² (pipeline/evidence.py; measured at {accel['commit']})",
-                     f"ours' val {what}: at {' / '.join(values)} px/frame²",
-                     " / ".join(", ".join(fmt(accel["settings"][s][v][key], digits) for v in values)
-                                for s in settings if s in accel["settings"])])
+    swept = (("sliding_band", f"`SLIDING_BAND` {SLIDING_BAND} (pipeline/motion.py", "x mu_l g", (P1, P20)),
+             ("accel_sd", f"`ACCEL_SD` {ACCEL_SD} px/frame² (pipeline/evidence.py", "px/frame²",
+              (("label_accuracy", "label accuracy", 3), P20)))
+    for entry, constant, unit, keys in swept:  # a module constant's val sweep (experiments.choices.module_constant)
+        got = (ch or {}).get(entry)
+        for key, what, digits in keys if got else ():
+            values = sorted(next(iter(got["settings"].values())), key=float)
+            rows.append([f"{constant}; measured at {got['commit']})", f"ours' val {what}: at {' / '.join(values)} {unit}",
+                         " / ".join(", ".join(fmt(got["settings"][s][v][key], digits) for v in values)
+                                    for s in settings if s in got["settings"])])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
             rows.append([f"training the CNN on our proposals only ({setting}, {flow})",

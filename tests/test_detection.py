@@ -169,8 +169,8 @@ def test_single_free_disc_is_exact_to_a_few_hundredths():
 
 
 def test_refine_circle_pins_a_disc_closer_than_its_moments():
-    """On discs drawn at random sub-pixel centres, the boundary pixels' sides pin the centre to about a third
-    of the moments' error (what `detect` refines them with); and it only refines: never more than 0.5 px."""
+    """On discs drawn at random sub-pixel centres, the boundary pixels' sides pin the centre to half (10 px) to a
+    third (23 px) of the moments' error (what `detect` refines them with); and it only refines: never more than 0.5 px."""
     rng = np.random.default_rng(1)
     for r in (10.24, 23.06):
         moments, refined = [], []
