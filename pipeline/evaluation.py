@@ -5,9 +5,12 @@ pixels per frame (eq. 4.19) over matched spheres, at each future step 1..future;
 reconstruction MSE of the recovered state rendered at t+q (eq. 4.20). Every
 estimator (ours, the thesis's) is scored on the same windows in one pass. Reference
 rollouts isolate the error sources: from the exact true state (the physics round
-trip), from the true linear state with the rolling spin, and from the true state
+trip), from the true linear state with the rolling spin, from the true state
 with the estimator's labels (`gt_state_cnn_labels`: for ours, the CNN weighed by the motion,
-the size and the colour).
+the size and the colour), and from the estimator's own state with each matched sphere's true
+spin (`estimate_true_spin`) or only its true horizontal spin (`estimate_true_horizontal_spin`:
+the spin about the vertical axis stays the estimator's, which a top view of a plain sphere cannot
+see): what the estimator's spin costs, and the part of it no view from above can recover.
 
 A Score is kept per simulation: every scored number is a function of per-simulation sums
 (`Score.terms`), so a bootstrap over simulations (`bootstrap`) resamples whole simulations,
@@ -22,7 +25,10 @@ from pipeline.metrics import DetectionTally, mean_l1, mean_sd, recon_mse, spread
 from pipeline.physics import rolling_spin
 
 REPORT_STEPS = (1, 5, 10, 20)
-REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels")
+REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels", "estimate_true_spin",
+              "estimate_true_horizontal_spin")
+# The estimator's start state with the true angular velocity's components (state columns) of every matched sphere.
+TRUE_SPINS = {"estimate_true_spin": slice(10, 13), "estimate_true_horizontal_spin": slice(10, 12)}
 # What each scored sphere's true motion does (`conditions`), to break the errors down by (`StepErrors.breakdown`).
 SLIP_SPEED = 0.05   # m/s: the contact point's speed above which a sphere slips (a rolling one's is ~0)
 COLLISION_DV = 0.3  # m/s: a change of velocity in one frame that friction cannot make (mu g / fps ~ 0.16 m/s)
@@ -285,6 +291,12 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
             score.spin_errors += np.linalg.norm(spin - spin_true, axis=1).tolist()
             slips = contact_speed(pred.states[0, k], radii[g]) > SLIP_SPEED
             score.slip_hits += (slips == tags["slipping"][g]).tolist()  # the truth: `conditions`' tag at t+q
+            for ref, axes in TRUE_SPINS.items():  # scored as the estimator is, on its matched spheres
+                start = pred.states[0].copy()
+                start[k, axes] = true[g, axes]
+                states = deanimator.rollout(pred.balls, start[:, 0:3], start[:, 7:10], start[:, 10:13], future)[0]
+                score.refs[ref].add(cam, fps, states[:, k], pos_px[g, future_px], vel_px[g, future_px],
+                                    {name: v[g] for name, v in tags.items()})
         score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
         predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
         relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b for i, b in enumerate(sim.balls)]

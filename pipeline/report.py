@@ -209,7 +209,10 @@ def reference_table(params: dict, res, published: dict) -> list[str]:
         rows.append([s, f"ours ({f0})", *(fmt(m["position_error"][k]["mean"], 3) for k in STEPS)])
     return ["Reference rollouts isolating the error sources (position error in pixels): from the exact true "
             "state (the physics round trip), from the true linear state with the rolling spin, from the true "
-            "state with our estimator's labels (`gt_state_cnn_labels`), and ours.", "",
+            "state with our estimator's labels (`gt_state_cnn_labels`), from our estimator's state with each "
+            "matched sphere's true spin (`estimate_true_spin`: what our spin costs) or only its true horizontal "
+            "spin (`estimate_true_horizontal_spin`: the spin about the vertical axis, which a top view of a plain "
+            "sphere does not show, stays ours), and ours.", "",
             table(["setting", "start state", *(f"pos {k}" for k in STEPS)], rows), ""]
 
 
@@ -635,7 +638,8 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
 
     def refs(m, k) -> str:
         r = m["reference"]
-        got = [(n, r[n]["position_error"][k]) for n in ("gt_linear_rolling_spin", "gt_state_cnn_labels")]
+        got = [(n, r[n]["position_error"][k]) for n in ("gt_linear_rolling_spin", "gt_state_cnn_labels",
+                                                        "estimate_true_horizontal_spin", "estimate_true_spin")]
         return ", ".join(f"{n} {fmt(v['mean'], 2)}" for n, v in got if v)
 
     for s in params["grid"]["settings"]:
@@ -668,8 +672,10 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
     return ["## Targets", "",
             f"What our estimator is held to (test split, each cell): {len(rows) - len(missed)} of {len(rows)} met. "
             "The position rows give, at the same step, the reference rollouts of \"Where the error at step 20 comes "
-            "from\": the true linear state with the rolling spin (what the rolling assumption alone costs) and the "
-            "true state with our labels (what our labels cost).", "",
+            "from\": the true linear state with the rolling spin (what the rolling assumption alone costs), the "
+            "true state with our labels (what our labels cost), and our state with the true horizontal spin and with "
+            "the true spin (what our spin costs; the difference between the two is the spin about the vertical axis, "
+            "which collisions give and a top view does not show).", "",
             table(["target", "cell", "ours", "bound", "met", "the reference rollouts / the tail"], rows), ""]
 
 

@@ -9,7 +9,8 @@ from pipeline.cnn import build_model, load_checkpoint, save_checkpoint
 from pipeline.cnn_inputs import flow_boxes, proposal_input
 from pipeline.deanimate import Deanimator, launch_spin, renderer_calibration, start_flows
 from pipeline.errors import DataError
-from pipeline.evaluation import SLIP_SPEED, conditions, contact_speed
+from pipeline.dataset import load_simulation, write_simulation
+from pipeline.evaluation import SLIP_SPEED, TRUE_SPINS, Score, conditions, contact_speed, score_window
 from pipeline.generate import simulate
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.scene import label_table
@@ -304,3 +305,24 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, fra
     error = {e: np.abs(s[0, :2] - truth[10:12]).max() for e, s in spins.items()}
     assert error["ours"] < 0.1 * np.abs(truth[10:12]).max(), (spins, truth[10:13])
     assert error["thesis"] > np.abs(truth[10:12]).max(), (spins, truth[10:13])
+
+
+def test_the_true_spin_references_replace_only_the_estimators_spin(sims, tmp_path):
+    """`estimate_true_spin` starts from the estimator's state with the matched spheres' true spin: scored on the same
+    spheres as the estimator. Launched without spin, every sphere slides for its first frames, so the thesis's
+    rolling spin is wrong there and the true one brings its predictions nearer (at step 5, summed over windows:
+    27.6 -> 13.9 px here); before any collision the spin about the vertical axis is nil, so the horizontal spin
+    alone does as well."""
+    params, runs = sims
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    write_simulation(tmp_path / "sim", *runs[1])
+    sim = load_simulation(tmp_path / "sim")
+    d = Deanimator(model, meta, params, sim.camera, sim.fps, "farneback", "thesis")
+    score = {"thesis": Score(20)}
+    for t in (0, 1, 2):
+        score_window(score, {"thesis": d}, sim, dict(enumerate(sim.frames)), t, 3, 20)
+    s = score["thesis"]
+    own, spun, flat = (np.sum(e.pos[5]) for e in (s.errors, s.refs["estimate_true_spin"],
+                                                   s.refs["estimate_true_horizontal_spin"]))
+    assert set(TRUE_SPINS) <= set(s.refs) and len(s.refs["estimate_true_spin"].pos[5]) == len(s.errors.pos[5]) == 9
+    assert spun < 0.6 * own and flat < 0.6 * own, (own, spun, flat)
