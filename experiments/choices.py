@@ -350,6 +350,17 @@ def accel_sd(params: dict, settings, values=(0.05, 0.075, 0.1, 0.15)) -> dict:
                            lambda m: {"label_accuracy": m["label_accuracy"], **_steps(m)})
 
 
+def bounce_frames(params: dict, settings, values=(0, 2, 3, 4, 6)) -> dict:
+    """Ours with each `pipeline.deanimate.BOUNCE_FRAMES` (0: no bounce before the buffer fitted): the position
+    error at steps 1 and 20 and the velocity error at step 1, each setting."""
+    return module_constant(params, settings, "pipeline.deanimate", "BOUNCE_FRAMES", values, _steps)
+
+
+def bounce_iterations(params: dict, settings, values=(0, 3, 6, 10)) -> dict:
+    """Ours with each `pipeline.deanimate.BOUNCE_ITERATIONS` (0: the better of the two guesses, not fitted)."""
+    return module_constant(params, settings, "pipeline.deanimate", "BOUNCE_ITERATIONS", values, _steps)
+
+
 def spynet_variants(params: dict) -> dict:
     """The SpyNet trainings `spynet_runs` compares: as configured, a quarter, half and twice the iterations at
     every level, twice the scale at a quarter of the iterations (a pair's training costs ~4x there), the
@@ -371,7 +382,7 @@ def spynet_variants(params: dict) -> dict:
 
 
 ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
-        "accel_sd": accel_sd,
+        "accel_sd": accel_sd, "bounce_frames": bounce_frames, "bounce_iterations": bounce_iterations,
         "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
         "spynet_floor": spynet_floor}  # `--only`
 
@@ -418,6 +429,8 @@ def main() -> None:
         "ablation": {"commit": commit(), "parts": list(PARTS), "settings": ablation(params, settings)},
         "sliding_band": {"commit": commit(), "settings": sliding_band(params, settings)},
         "accel_sd": {"commit": commit(), "settings": accel_sd(params, settings)},
+        "bounce_frames": {"commit": commit(), "settings": bounce_frames(params, settings)},
+        "bounce_iterations": {"commit": commit(), "settings": bounce_iterations(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

@@ -56,6 +56,11 @@ PARTS = {"detector": ("ours", "thesis"),   # our detector and tracking, or Simpl
 ALTERNATIVE = 0.1
 CANDIDATES = 4
 SPINS = PARTS["spin"]
+# A sphere the buffer shows leaving a wall that, back along its velocity, it left at most BOUNCE_FRAMES frames
+# before t+q: its state before the bounce is fitted in BOUNCE_ITERATIONS steps (`Deanimator.fit_bounces`; the
+# val numbers that chose both: experiments/choices.json, "bounce_frames").
+BOUNCE_FRAMES = 3
+BOUNCE_ITERATIONS = 6
 
 
 def launch_spin(velocities: np.ndarray, radii: np.ndarray, elapsed: float, sliding: float) -> np.ndarray:
@@ -256,8 +261,9 @@ class Deanimator:
         frame (the second difference beyond what friction makes, `Replay.collision`; the replayed centre within
         REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries through it, with the
         labels' masses (a wall reverses the velocity, not the spin); for one whose collision came a frame
-        earlier, the state that `fit_through` finds. On val, mass/farneback, position error at steps 1 and 20:
-        0.344 and 17.45 px rolling, 0.339 and 17.21 with the launch spin alone, 0.309 and 15.30 with the
+        earlier, the state that `fit_through` finds; for one leaving a wall it hit before the buffer, the spin
+        (and where it lands on the buffer, the velocity) that `fit_bounces` finds. On val, mass/farneback,
+        position error at steps 1 and 20: 0.344 and 17.45 px rolling, 0.339 and 17.21 with the launch spin alone, 0.309 and 15.30 with the
         replay, 0.297 and 13.07 with the fit (experiments/choices.json has every setting's)."""
         radii = np.array([b.radius for b in balls])
         if self.parts["spin"] == "rolling" or not len(balls):
@@ -284,7 +290,101 @@ class Deanimator:
                 v, s, landed = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps, sliding)
                 velocities = np.where(landed[:, None], v, velocities)
                 spins[landed] = s[landed]
+        if BOUNCE_FRAMES:
+            v, s, bounced = self.fit_bounces(centres[-3:], balls, velocities, ~collided, last, sliding)
+            velocities = np.where(bounced[:, None], v, velocities)
+            spins[bounced] = s[bounced]
         return velocities, spins
+
+    def fit_bounces(self, centres: np.ndarray, balls, velocities: np.ndarray, which: np.ndarray, elapsed: float,
+                    sliding: float):
+        """For spheres `which` whose last three centres (3, N, 2) show them leaving a wall that, back along their
+        velocities (N, 3), they left within BOUNCE_FRAMES frames of the last (and after the launch, `elapsed`
+        seconds before it), with no collision in those frames: a wall reverses the velocity but not the spin, so
+        they may still slide, or hop, which a top view does not show. Their state m frames back (m the bounce's
+        frame count + 1, at least 3: position, velocity, the launch spin) is fitted so that, played through the
+        bounce in PyBullet, it lands on the three centres: Gauss-Newton on forward differences, from the better
+        of the two velocities before the bounce that restitution says (the normal speed seen is e, or once the
+        sphere rolls again (5 e - 2) / 7, of the one before), each step kept only where it lands nearer, every
+        hypothesis a sphere of one world (`World(apart=True)`). The velocity a bounce leaves depends on where
+        in a physics step the contact falls, its spin much less (starts 2 mm apart in a test: velocities after
+        it up to 35% apart, spins 3%): the fit's spin
+        is taken wherever it bounces off that wall, its velocity only where it lands within REPLAY_AGREEMENT of
+        every centre. Returns the velocities and spins (N, 3) at the last frame and which spheres bounced."""
+        cam, fps, w = self.camera, self.fps, self.world
+        radii = np.array([b.radius for b in balls])
+        half, e = float(w["box_size"]) / 2, float(w["restitution"])
+        out_v, out_s, ok = velocities.copy(), np.zeros((len(balls), 3)), np.zeros(len(balls), bool)
+        at = cam.sphere_centre(centres[-1], radii)
+        fits = []  # (sphere, frames back, wall axis, start guesses: position and velocity (4,))
+        for i in np.flatnonzero(which):
+            left = [((half - radii[i] - sign * at[i, axis]) / (-sign * velocities[i, axis]) * fps, axis, sign)
+                    for axis in (0, 1) for sign in (-1.0, 1.0) if sign * velocities[i, axis] < 0]
+            if not left:
+                continue
+            tau, axis, sign = min(left)
+            tau = max(tau, 0.0)
+            if tau > BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
+                continue
+            m = max(int(np.ceil(tau)) + 1, 3)
+            guesses = []
+            for factor in (1 / e, 7 / (5 * e - 2)):  # the normal speed after the bounce, or once rolling again
+                before = velocities[i].copy()
+                before[axis] *= -factor
+                contact = at[i] - velocities[i] * tau / fps
+                contact[axis] = sign * (half - radii[i])
+                guesses.append(np.r_[(contact - before * (m - tau) / fps)[:2], before[:2]])
+            fits.append((i, m, axis, guesses))
+        if not fits:
+            return out_v, out_s, ok
+        seen = [centres[:, i].ravel() for i, _, _, _ in fits]
+        frames = max(m for _, m, _, _ in fits)
+        per = 5  # a fit's spheres in the world: its two guesses, or x and its four forward differences
+
+        def play(sim, rows):
+            """(per * fits, frames + 1, 13): each fit's `per` starts x (4,), played from its m frames back."""
+            idx = np.repeat([i for i, _, _, _ in fits], per)
+            xs = np.array([x for f in range(len(fits)) for x in (rows[f] + [rows[f][-1]] * per)[:per]])
+            pos = np.column_stack([xs[:, :2], radii[idx]])
+            vel = np.column_stack([xs[:, 2:], np.zeros(len(xs))])
+            back = elapsed - np.repeat([m for _, m, _, _ in fits], per) / fps  # seconds since the launch
+            sim.reset(pos, vel, launch_spin(vel, radii[idx], back, sliding))
+            states = [sim.state()]
+            for _ in range(frames):
+                sim.step_frame()
+                states.append(sim.state())
+            return np.stack(states, axis=1)
+
+        def cost(states, f):
+            m = fits[f][1]
+            return cam.project(states[m - 2:m + 1, 0:3]).ravel() - seen[f]
+
+        step, basis = 1e-3, np.vstack([np.zeros(4), np.eye(4)])
+        with World(w, cam, [balls[i] for i, _, _, _ in fits for _ in range(per)], fps, 0, apart=True) as sim:
+            played = play(sim, [list(g) for _, _, _, g in fits])
+            best = []  # per fit: (L1 residual, x, its states)
+            for f, (_, _, _, guesses) in enumerate(fits):
+                j = min(range(len(guesses)), key=lambda j: np.abs(cost(played[per * f + j], f)).sum())
+                best.append((np.abs(cost(played[per * f + j], f)).sum(), guesses[j], played[per * f + j]))
+            trial = [b[1] for b in best]
+            for it in range(BOUNCE_ITERATIONS):
+                played = play(sim, [[trial[f] + step * d for d in basis] for f in range(len(fits))])
+                for f in range(len(fits)):
+                    r0 = cost(played[per * f], f)
+                    if it and np.abs(r0).sum() >= best[f][0]:  # no better: half way back to the best
+                        trial[f] = best[f][1] + 0.5 * (trial[f] - best[f][1])
+                        continue
+                    best[f] = (np.abs(r0).sum(), trial[f], played[per * f])
+                    J = np.stack([(cost(played[per * f + 1 + k], f) - r0) / step for k in range(4)], axis=1)
+                    trial[f] = trial[f] + np.clip(np.linalg.lstsq(J, -r0, rcond=None)[0], -0.2, 0.2)  # m, m/s
+        for f, (i, m, axis, _) in enumerate(fits):
+            states = best[f][2]
+            if np.sign(states[0, 7 + axis]) == np.sign(states[m, 7 + axis]):
+                continue  # the fit found no bounce off that wall
+            out_s[i], ok[i] = states[m, 10:13], True
+            if np.abs(cost(states, f)).reshape(3, 2).sum(axis=1).max() <= REPLAY_AGREEMENT:
+                out_v[i] = states[m, 7:10]
+        return out_v, out_s, ok
 
     def fit_through(self, centres: np.ndarray, balls, which: np.ndarray, elapsed: float, sliding: float, iterations=6):
         """For spheres `which` that collided between the first two of the three frames `centres` (3, N, 2), whose

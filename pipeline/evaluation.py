@@ -25,10 +25,9 @@ from pipeline.metrics import DetectionTally, mean_l1, mean_sd, recon_mse, spread
 from pipeline.physics import rolling_spin
 
 REPORT_STEPS = (1, 5, 10, 20)
-REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels", "estimate_true_spin",
-              "estimate_true_horizontal_spin")
 # The estimator's start state with the true angular velocity's components (state columns) of every matched sphere.
 TRUE_SPINS = {"estimate_true_spin": slice(10, 13), "estimate_true_horizontal_spin": slice(10, 12)}
+REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels", *TRUE_SPINS)
 # What each scored sphere's true motion does (`conditions`), to break the errors down by (`StepErrors.breakdown`).
 SLIP_SPEED = 0.05   # m/s: the contact point's speed above which a sphere slips (a rolling one's is ~0)
 COLLISION_DV = 0.3  # m/s: a change of velocity in one frame that friction cannot make (mu g / fps ~ 0.16 m/s)
@@ -282,8 +281,8 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
         if pairs:
             g = np.array([p[0] for p in pairs])
             k = np.array([p[1] for p in pairs])
-            score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px],
-                             {name: v[g] for name, v in tags.items()})
+            matched = {name: v[g] for name, v in tags.items()}
+            score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px], matched)
             true_labels = np.array([sim.balls[i].label for i in g])
             score.label_hits += (pred.labels[k] == true_labels).tolist()
             score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
@@ -295,8 +294,7 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
                 start = pred.states[0].copy()
                 start[k, axes] = true[g, axes]
                 states = deanimator.rollout(pred.balls, start[:, 0:3], start[:, 7:10], start[:, 10:13], future)[0]
-                score.refs[ref].add(cam, fps, states[:, k], pos_px[g, future_px], vel_px[g, future_px],
-                                    {name: v[g] for name, v in tags.items()})
+                score.refs[ref].add(cam, fps, states[:, k], pos_px[g, future_px], vel_px[g, future_px], matched)
         score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
         predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
         relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b for i, b in enumerate(sim.balls)]

@@ -147,7 +147,9 @@ class World:
     """A PyBullet world of its own (DIRECT client): deterministic regardless of what else runs."""
 
     def __init__(self, world: dict, camera: Camera, balls: list[Ball], fps: int, sphere_segments: int = 32,
-                 floor: str = "plain", walls: str = "hidden"):
+                 floor: str = "plain", walls: str = "hidden", apart: bool = False):
+        """apart: the spheres meet the floor and walls but pass through each other (hypotheses of one sphere
+        played side by side, `Deanimator.fit_bounces`)."""
         self.camera = camera
         self.balls = list(balls)
         self.fps = int(fps)
@@ -207,6 +209,8 @@ class World:
                 angularDamping=0.0,
                 physicsClientId=c,
             )
+            if apart:  # Bullet's static bodies are group 2: the spheres (group 1) collide with them alone
+                p.setCollisionFilterGroupMask(body, -1, 1, 2, physicsClientId=c)
             self.ids.append(body)
         self._mask_lut = np.zeros(p.getNumBodies(physicsClientId=c) + 1, dtype=np.uint8)  # body id + 1 -> 0 or i + 1
         self._mask_lut[np.asarray(self.ids, dtype=np.int64) + 1] = np.arange(1, len(self.ids) + 1)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.cnn_inputs import INPUTS, MAIN_INPUT
-from pipeline.deanimate import ESTIMATORS
+from pipeline.deanimate import BOUNCE_FRAMES, BOUNCE_ITERATIONS, ESTIMATORS
 from pipeline.evaluation import REPORT_STEPS
 from pipeline.evidence import ACCEL_SD, CHROMA_SD, OTHER, RADIUS_SD, SLIPPING
 from pipeline.motion import SLIDING_BAND
@@ -512,7 +512,10 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                                     for s in settings if s in by)])
     swept = (("sliding_band", f"`SLIDING_BAND` {SLIDING_BAND} (pipeline/motion.py", "x mu_l g", (P1, P20)),
              ("accel_sd", f"`ACCEL_SD` {ACCEL_SD} px/frame² (pipeline/evidence.py", "px/frame²",
-              (("label_accuracy", "label accuracy", 3), P20)))
+              (("label_accuracy", "label accuracy", 3), P20)),
+             ("bounce_frames", f"`BOUNCE_FRAMES` {BOUNCE_FRAMES} (pipeline/deanimate.py", "frames", (P1, P20)),
+             ("bounce_iterations", f"`BOUNCE_ITERATIONS` {BOUNCE_ITERATIONS} (pipeline/deanimate.py", "iterations",
+              (P1, P20)))
     for entry, constant, unit, keys in swept:  # a module constant's val sweep (experiments.choices.module_constant)
         got = (ch or {}).get(entry)
         for key, what, digits in keys if got else ():

@@ -279,12 +279,14 @@ def test_launch_spin_is_pybullets_sliding_sphere():
             assert np.abs(rolling - s[10:13])[:2].max() > 0.1 * np.abs(rolling).max()
 
 
-@pytest.mark.parametrize("frames_before", [1, 2])
+@pytest.mark.parametrize("frames_before", [1, 2, 3, 4])
 def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, frames_before):
     """A rolling sphere bounces off a wall `frames_before` frames before t+q: the wall reverses its velocity, not
     its spin (its friction brakes the spin and lifts the sphere). Ours replays that frame (1), or fits the
-    velocity before it that lands on the frames after (2): its velocity within 5% and its spin within 10% of the
-    truth at t+q, where the rolling spin of the new velocity is off by more than the spin itself (the thesis's)."""
+    velocity before it that lands on the frames after (2), or, where every buffer frame is after the bounce (3, 4:
+    the sphere slides or hops, with no collision in the buffer), fits its state before the bounce
+    (`fit_bounces`): its velocity within 5% and its spin within 10% of the truth at t+q, where the rolling spin
+    of the new velocity is off by more than the spin itself (the thesis's)."""
     params = composed()
     v0, r = 1.5, float(params["world"]["radii"][1])
     states, ball, cam = sliding_sphere(params, v0, 10, x0=0.2, spin=[[0.0, v0 / r, 0.0]])
