@@ -7,7 +7,8 @@ frame, our velocity) or `thesis` (SimpleBlobDetector, flow backtracking at the
 centre pixel, velocity from the flow at the centre pixel). The thesis's puts the spin
 of rolling without slipping on every sphere; ours (`evaluate.spin: launch`) the spin of
 a sphere that has slid since the clip's first frame, launched without spin, and through a
-collision seen in the buffer the state a one-frame replay carries (`Deanimator.motion`). Both
+collision seen in the buffer, or off a wall just before it, the state PyBullet carries through
+it (`Deanimator.motion`). Both
 share the CNN. The thesis takes the
 CNN's label; ours weighs the CNN's probabilities by how well each label's intrinsics
 (rolling friction, radius, colour) explain the motion, size and colour it measured
@@ -259,12 +260,11 @@ class Deanimator:
         Ours: `launch_spin` (the rolling spin where the launch is unknown, `first` None), but the rolling spin
         where the buffer shows rolling already; and for a sphere whose buffer shows a collision in its last
         frame (the second difference beyond what friction makes, `Replay.collision`; the replayed centre within
-        REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries through it, with the
-        labels' masses (a wall reverses the velocity, not the spin); for one whose collision came a frame
-        earlier, the state that `fit_through` finds; for one leaving a wall it hit before the buffer, the spin
-        (and where it lands on the buffer, the velocity) that `fit_bounces` finds. On val, mass/farneback,
-        position error at steps 1 and 20: 0.344 and 17.45 px rolling, 0.339 and 17.21 with the launch spin alone, 0.309 and 15.30 with the
-        replay, 0.297 and 13.07 with the fit (experiments/choices.json has every setting's)."""
+        REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries
+        through it, with the labels' masses (a wall reverses the velocity, not the spin); for one whose collision
+        came a frame earlier, the state that `fit_through` finds; for one leaving a wall it hit before the
+        buffer, the spin (and where it lands on the buffer, the velocity) that `fit_bounces` finds. The val
+        numbers of each (`spin`, `bounce_frames`, `bounce_iterations`) are in experiments/choices.json."""
         radii = np.array([b.radius for b in balls])
         if self.parts["spin"] == "rolling" or not len(balls):
             return velocities, rolling_spin(velocities, radii)
