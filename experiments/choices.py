@@ -350,7 +350,7 @@ def accel_sd(params: dict, settings, values=(0.05, 0.075, 0.1, 0.15)) -> dict:
                            lambda m: {"label_accuracy": m["label_accuracy"], **_steps(m)})
 
 
-def bounce_frames(params: dict, settings, values=(0, 2, 3, 4, 6)) -> dict:
+def bounce_frames(params: dict, settings, values=(0, 2, 3, 4, 5, 6)) -> dict:
     """Ours with each `pipeline.deanimate.BOUNCE_FRAMES` (0: no bounce before the buffer fitted): the position
     error at steps 1 and 20 and the velocity error at step 1, each setting."""
     return module_constant(params, settings, "pipeline.deanimate", "BOUNCE_FRAMES", values, _steps)

@@ -59,8 +59,8 @@ CANDIDATES = 4
 SPINS = PARTS["spin"]
 # A sphere the buffer shows leaving a wall that, back along its velocity, it left at most BOUNCE_FRAMES frames
 # before t+q: its state before the bounce is fitted in BOUNCE_ITERATIONS steps (`Deanimator.fit_bounces`; the
-# val numbers that chose both: experiments/choices.json, "bounce_frames").
-BOUNCE_FRAMES = 3
+# val numbers that chose both: experiments/choices.json, "bounce_frames" and "bounce_iterations").
+BOUNCE_FRAMES = 4
 BOUNCE_ITERATIONS = 6
 
 
