@@ -289,9 +289,9 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
     bounce (3: no collision in the buffer), fits its state before the bounce (`fit_bounces`, without which ours
     is as far off as the thesis's): its velocity within 5% and its spin within 10% of the truth at t+q, where the
     rolling spin of the new velocity is off by more than the spin itself (the thesis's). Not covered, though within
-    BOUNCE_FRAMES (4, where the val split's errors are lowest): the rolling sphere 3 or 4 frames after (its hop
-    ends in the buffer and the fit lands from another hop: spin off by 8.2 and 8.6 rad/s for 5.7 and 6.2), and
-    the still one 4 frames after (off by 18.0 for 5.0 rad/s)."""
+    BOUNCE_FRAMES (4, where the val split's errors are lowest): the rolling sphere 3 frames after (its hop ends
+    in the buffer and the fit lands from another hop: spin off by 8.2 rad/s for 5.7) or 4 after (off by 8.6 for
+    6.2), and the still one 4 frames after (off by 18.0 for 5.0 rad/s)."""
     params = composed()
     r = float(params["world"]["radii"][1])
     v0, x0, spin = (1.5, 0.2, [[0.0, 1.5 / r, 0.0]]) if launch == "rolling" else (3.0, 0.0, None)
