@@ -361,6 +361,16 @@ def bounce_iterations(params: dict, settings, values=(0, 3, 6, 10)) -> dict:
     return module_constant(params, settings, "pipeline.deanimate", "BOUNCE_ITERATIONS", values, _steps)
 
 
+def spin_braking(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.SPIN_BRAKING` (the launch spin braked by the rolling friction's
+    expectation under the labels' posterior, by the likeliest label's, or not at all): the spin error at t+q and
+    the position errors, each setting."""
+    from pipeline.deanimate import BRAKINGS
+
+    return module_constant(params, settings, "pipeline.deanimate", "SPIN_BRAKING", BRAKINGS,
+                           lambda m: {"spin_error": m["spin_error"]["mean"], **_steps(m)})
+
+
 def spynet_variants(params: dict) -> dict:
     """The SpyNet trainings `spynet_runs` compares: as configured, a quarter, half and twice the iterations at
     every level, twice the scale at a quarter of the iterations (a pair's training costs ~4x there), the
@@ -383,12 +393,16 @@ def spynet_variants(params: dict) -> dict:
 
 ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
         "accel_sd": accel_sd, "bounce_frames": bounce_frames, "bounce_iterations": bounce_iterations,
+        "spin_braking": spin_braking,
         "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
         "spynet_floor": spynet_floor}  # `--only`
 
 
 def commit() -> str:
-    return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    """The checkout measured: its commit, `-dirty` where the working tree differs from it (a change measured
+    before it is committed)."""
+    return subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=7"], capture_output=True,
+                          text=True).stdout.strip()
 
 
 def main() -> None:

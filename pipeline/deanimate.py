@@ -37,7 +37,7 @@ from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.metrics import mean_l1
 from pipeline.physics import Ball, World, rolling_spin
-from pipeline.precision import for_inference
+from pipeline.precision import for_inference, rowwise_fc
 from pipeline.motion import REPLAY_AGREEMENT, Replay, buffer_motion, fitted_centre
 from pipeline.proposals import mean_colour, window_proposals
 
@@ -62,16 +62,25 @@ SPINS = PARTS["spin"]
 # val numbers that chose both: experiments/choices.json, "bounce_frames" and "bounce_iterations").
 BOUNCE_FRAMES = 4
 BOUNCE_ITERATIONS = 6
+# The launch spin's braking by rolling friction (`launch_spin`): "posterior", its expectation under the labels'
+# posterior; "label", the most likely label's friction; "none", unbraked (the val numbers: experiments/choices.json,
+# "spin_braking").
+BRAKINGS = ("posterior", "label", "none")
+SPIN_BRAKING = "posterior"
 
 
-def launch_spin(velocities: np.ndarray, radii: np.ndarray, elapsed: float, sliding: float) -> np.ndarray:
+def launch_spin(velocities: np.ndarray, radii: np.ndarray, elapsed: float, sliding: float,
+                braking: np.ndarray | float = 0.0) -> np.ndarray:
     """(N, 3) the spin of spheres launched without spin `elapsed` seconds ago that have slid since, at their
     velocities (N, 3) m/s. Sliding friction (`sliding` = mu_l g, m/s^2) slows a solid sphere by mu_l g and
-    spins it up at (5/2) mu_l g / r, so r |omega| = (5/2) mu_l g t until it reaches |v| and the sphere rolls:
-    the rolling spin times min(1, 2.5 mu_l g t / |v|). (On val, spin from the true linear state at t+q,
-    position error at step 20: mass 9.75 px with the rolling spin, 8.72 with this.)"""
+    spins it up at (5/2) mu_l g / r; its rolling friction c, a torque c m g against the spin in Bullet (the
+    one that decelerates a rolling sphere by (5/7) c g / r), spins it down at (5/2) c g / r^2, `braking` = c g / r
+    (N,) m/s^2. So r |omega| = (5/2) (mu_l g - c g / r) t until it reaches |v| and the sphere rolls: the rolling
+    spin times min(1, 2.5 (mu_l g - c g / r) t / |v|) (c = 0.01, r = 0.07 m: 29% below the spin without c).
+    (On val, spin from the true linear state at t+q, position error at step 20: mass 9.75 px with the rolling
+    spin, 8.72 with this.)"""
     speed = np.linalg.norm(np.asarray(velocities)[:, :2], axis=1)
-    share = np.minimum(1.0, 2.5 * sliding * elapsed / np.maximum(speed, 1e-12))
+    share = np.minimum(1.0, 2.5 * (sliding - np.asarray(braking)) * elapsed / np.maximum(speed, 1e-12))
     return rolling_spin(velocities, radii) * share[:, None]
 
 
@@ -182,7 +191,8 @@ class Deanimator:
     def __init__(self, cnn, meta: dict, params: dict, camera: Camera, fps: int, flow: str, estimator: str,
                  spynet=None):
         precision = params["evaluate"]["precision"]
-        self.cnn = for_inference(fuse_batch_norm(copy.deepcopy(cnn)), precision, prepacked=True)
+        fused = fuse_batch_norm(copy.deepcopy(cnn))
+        self.cnn = for_inference(rowwise_fc(fused) if precision == "float32" else fused, precision, prepacked=True)
         self.spynet = for_inference(copy.deepcopy(spynet), precision) if spynet is not None else None
         self.meta, self.params = meta, params
         # Ours' CNN reads flow only under its proposals, so in float32 SpyNet refines only there
@@ -255,7 +265,8 @@ class Deanimator:
                     frames[k] = sim.render()[0]
         return np.stack(states), frames
 
-    def motion(self, circles: np.ndarray, balls: list[Ball], velocities: np.ndarray, first: int | None):
+    def motion(self, circles: np.ndarray, balls: list[Ball], velocities: np.ndarray, first: int | None,
+               posterior: np.ndarray | None = None):
         """(velocities, spins), each (N, 3), at t+q. The thesis's: the velocities given and the rolling spin.
         Ours: `launch_spin` (the rolling spin where the launch is unknown, `first` None), but the rolling spin
         where the buffer shows rolling already; and for a sphere whose buffer shows a collision in its last
@@ -264,13 +275,23 @@ class Deanimator:
         through it, with the labels' masses (a wall reverses the velocity, not the spin); for one whose collision
         came a frame earlier, the state that `fit_through` finds; for one leaving a wall it hit before the
         buffer, the spin (and where it lands on the buffer, the velocity) that `fit_bounces` finds. The val
-        numbers of each (`spin`, `bounce_frames`, `bounce_iterations`) are in experiments/choices.json."""
+        numbers of each (`spin`, `bounce_frames`, `bounce_iterations`) are in experiments/choices.json.
+        posterior (N, labels): the labels' (SPIN_BRAKING "posterior": the launch spin's braking by rolling
+        friction is its expectation under it, so an uncertain label brakes a spin by less than the whole of
+        either friction); None: the balls' own frictions."""
         radii = np.array([b.radius for b in balls])
         if self.parts["spin"] == "rolling" or not len(balls):
             return velocities, rolling_spin(velocities, radii)
         q, sliding = len(circles), float(self.world["lateral_friction"]) * float(self.world["gravity"])
         last = np.inf if first is None else (first + q - 1) / self.fps  # seconds since the launch at t+q
-        spins = launch_spin(velocities, radii, last, sliding)
+        if SPIN_BRAKING not in BRAKINGS:
+            raise ValueError(f"SPIN_BRAKING: {SPIN_BRAKING!r}; expected one of {', '.join(BRAKINGS)}")
+        if SPIN_BRAKING == "posterior" and posterior is not None:
+            frictions = posterior @ np.array([float(row["rolling_friction"]) for row in self.meta["labels"]])
+        else:
+            frictions = np.array([b.rolling_friction for b in balls]) * (SPIN_BRAKING != "none")
+        braking = frictions * float(self.world["gravity"]) / radii
+        spins = launch_spin(velocities, radii, last, sliding, braking)
         if q < 3:
             return velocities, spins
         centres, size = circles[..., :2], buffer_motion(circles[..., :2]).size[:, 0]
@@ -281,23 +302,23 @@ class Deanimator:
             cam, before = self.camera, centres[-2]
             v = cam.velocity_to_world(before, before - centres[-3], radii, self.fps)
             states, _ = self.rollout(balls, cam.sphere_centre(before, radii), v,
-                                     launch_spin(v, radii, last - 1 / self.fps, sliding), 1)
+                                     launch_spin(v, radii, last - 1 / self.fps, sliding, braking), 1)
             carried = collided & (np.abs(cam.project(states[1, :, 0:3]) - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
             velocities = np.where(carried[:, None], states[1, :, 7:10], velocities)
             spins[carried] = states[1, carried, 10:13]
             earlier = collided & ~carried  # a collision between t+q-2 and t+q-1 (or one the replay missed)
             if earlier.any():
-                v, s, landed = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps, sliding)
+                v, s, landed = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps, sliding, braking)
                 velocities = np.where(landed[:, None], v, velocities)
                 spins[landed] = s[landed]
         if BOUNCE_FRAMES:
-            v, s, bounced = self.fit_bounces(centres[-3:], balls, velocities, ~collided, last, sliding)
+            v, s, bounced = self.fit_bounces(centres[-3:], balls, velocities, ~collided, last, sliding, braking)
             velocities = np.where(bounced[:, None], v, velocities)
             spins[bounced] = s[bounced]
         return velocities, spins
 
     def fit_bounces(self, centres: np.ndarray, balls, velocities: np.ndarray, which: np.ndarray, elapsed: float,
-                    sliding: float):
+                    sliding: float, braking: np.ndarray):
         """For spheres `which` whose last three centres (3, N, 2) show them leaving a wall that, back along their
         velocities (N, 3), they left within BOUNCE_FRAMES frames of the last (and after the launch, `elapsed`
         seconds before it), with no collision in those frames: a wall reverses the velocity but not the spin, so
@@ -348,7 +369,7 @@ class Deanimator:
             pos = np.column_stack([xs[:, :2], radii[idx]])
             vel = np.column_stack([xs[:, 2:], np.zeros(len(xs))])
             back = elapsed - np.repeat([m for _, m, _, _ in fits], per) / fps  # seconds since the launch
-            sim.reset(pos, vel, launch_spin(vel, radii[idx], back, sliding))
+            sim.reset(pos, vel, launch_spin(vel, radii[idx], back, sliding, braking[idx]))
             states = [sim.state()]
             for _ in range(frames):
                 sim.step_frame()
@@ -386,7 +407,8 @@ class Deanimator:
                 out_v[i] = states[m, 7:10]
         return out_v, out_s, ok
 
-    def fit_through(self, centres: np.ndarray, balls, which: np.ndarray, elapsed: float, sliding: float, iterations=6):
+    def fit_through(self, centres: np.ndarray, balls, which: np.ndarray, elapsed: float, sliding: float,
+                    braking: np.ndarray, iterations=6):
         """For spheres `which` that collided between the first two of the three frames `centres` (3, N, 2), whose
         velocity before it no frame shows: the velocities at the first frame that, played two frames in PyBullet
         (launch spins; the others at their own velocities), land on the other two (Gauss-Newton on forward
@@ -405,7 +427,7 @@ class Deanimator:
             def play(x):
                 v = base.copy()
                 v[idx, :2] = x.reshape(-1, 2)
-                sim.reset(start, v, launch_spin(v, radii, elapsed, sliding))
+                sim.reset(start, v, launch_spin(v, radii, elapsed, sliding, braking))
                 sim.step_frame()
                 a = cam.project(sim.state()[idx, 0:3])
                 sim.step_frame()
@@ -548,7 +570,7 @@ class Deanimator:
         positions = self.camera.sphere_centre(last[:, :2], radii)
         velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)
         balls = self.balls(labels, radii, colours)
-        velocities, spins = self.motion(circles, balls, velocities, first)
+        velocities, spins = self.motion(circles, balls, velocities, first, posterior)
         if self.parts["decision"] == "expected":
             balls, states = self.decide(balls, posterior, positions, velocities, spins, steps)
         else:

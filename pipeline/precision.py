@@ -74,6 +74,23 @@ class Prepacked(nn.Module):
         return self.model(x.to(torch.bfloat16).to_mkldnn()).to_dense().float()
 
 
+class RowLinear(nn.Linear):
+    """nn.Linear one row at a time: MKL's product of a batch of rows sums in an order that depends on the thread
+    count (the CNN's probabilities differed by ~3e-8 between 1 and 2 threads, so between evaluate workers of
+    `cpu.threads / parallel.n_jobs` threads), one row's does not."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if len(x) < 2:
+            return super().forward(x)
+        return torch.cat([super(RowLinear, self).forward(row[None]) for row in x])
+
+
+def rowwise_fc(model: nn.Module) -> nn.Module:
+    """`model`'s last layer (`fc`) computed as RowLinear, in place: its outputs the same on any thread count."""
+    model.fc.__class__ = RowLinear
+    return model
+
+
 def for_inference(model: nn.Module, precision: str, prepacked: bool = False) -> nn.Module:
     """`model` (converted in place) in eval mode, run in the precision's dtype; `prepacked`: in bfloat16,
     on oneDNN tensors with prepacked weights (only for a network whose every op takes them, as the ResNet)."""

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.cnn_inputs import INPUTS, MAIN_INPUT
-from pipeline.deanimate import BOUNCE_FRAMES, BOUNCE_ITERATIONS, ESTIMATORS
+from pipeline.deanimate import BOUNCE_FRAMES, BOUNCE_ITERATIONS, ESTIMATORS, SPIN_BRAKING
 from pipeline.evaluation import REPORT_STEPS
 from pipeline.evidence import ACCEL_SD, CHROMA_SD, OTHER, RADIUS_SD, SLIPPING
 from pipeline.motion import SLIDING_BAND
@@ -515,12 +515,17 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
               (("label_accuracy", "label accuracy", 3), P20)),
              ("bounce_frames", f"`BOUNCE_FRAMES` {BOUNCE_FRAMES} (pipeline/deanimate.py", "frames", (P1, P20)),
              ("bounce_iterations", f"`BOUNCE_ITERATIONS` {BOUNCE_ITERATIONS} (pipeline/deanimate.py", "iterations",
-              (P1, P20)))
+              (P1, P20)),
+             ("spin_braking", f"`SPIN_BRAKING` {SPIN_BRAKING} (pipeline/deanimate.py", "",
+              (("spin_error", "spin error at t+q (rad/s)", 3), P1, P20)))
     for entry, constant, unit, keys in swept:  # a module constant's val sweep (experiments.choices.module_constant)
         got = (ch or {}).get(entry)
         for key, what, digits in keys if got else ():
-            values = sorted(next(iter(got["settings"].values())), key=float)
-            rows.append([f"{constant}; measured at {got['commit']})", f"ours' val {what}: at {' / '.join(values)} {unit}",
+            values = list(next(iter(got["settings"].values())))
+            if unit:  # numbers, in order; named choices as swept
+                values = sorted(values, key=float)
+            rows.append([f"{constant}; measured at {got['commit']})",
+                         f"ours' val {what}: at {' / '.join(values)}{' ' + unit if unit else ''}",
                          " / ".join(", ".join(fmt(got["settings"][s][v][key], digits) for v in values)
                                     for s in settings if s in got["settings"])])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():

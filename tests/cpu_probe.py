@@ -39,7 +39,7 @@ from pipeline.cnn import build_model, fuse_batch_norm  # noqa: E402
 from pipeline.flow import spynet_flows  # noqa: E402
 from pipeline.metrics import circle_iou  # noqa: E402
 from pipeline.physics import Ball, World  # noqa: E402
-from pipeline.precision import for_inference  # noqa: E402
+from pipeline.precision import for_inference, rowwise_fc  # noqa: E402
 from pipeline.spynet import SpyNet, train_spynet  # noqa: E402
 from pipeline.training import train_classifier  # noqa: E402
 
@@ -80,7 +80,7 @@ def cnn(rng: np.random.Generator) -> dict:
     x = rng.normal(size=(n, 3 * q + 2 * (q - 1), size, size)).astype(np.float32)
     y = rng.integers(0, 6, n)
     model = train_classifier(x, y, x[:n // 2], y[:n // 2], 6, tr, 0, flows=[(9, 10), (11, 12)], progress=False)
-    scoring = for_inference(fuse_batch_norm(copy.deepcopy(model)), "float32", prepacked=True)
+    scoring = for_inference(rowwise_fc(fuse_batch_norm(copy.deepcopy(model))), "float32", prepacked=True)
     with torch.inference_mode():
         probs = torch.softmax(scoring(torch.from_numpy(x[:3])).double(), 1)
     # Stage 4's strided convolution on its default-profile input (3 x 3, a batch of 8): the gradient with

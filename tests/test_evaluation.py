@@ -245,11 +245,12 @@ def test_spynet_in_the_boxes_the_cnn_reads_gives_the_cnns_inputs_of_whole_frames
     assert compared >= 6
 
 
-def sliding_sphere(params, v0, frames: int, x0=0.0, spin=None):
-    """One sphere of the world's middle radius launched along +x from x0: its states (frames + 1, 13), its ball."""
+def sliding_sphere(params, v0, frames: int, x0=0.0, spin=None, friction=0):
+    """One sphere of the world's middle radius launched along +x from x0 with the world's rolling friction of
+    index `friction`: its states (frames + 1, 13), its ball."""
     w = params["world"]
     ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=float(w["radii"][1]), mass=float(w["masses"][1]),
-                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
+                rolling_friction=float(w["rolling_frictions"][friction]), lateral_friction=float(w["lateral_friction"]),
                 spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
     cam = Camera.from_params(params["camera"], w)
     with World(w, cam, [ball], 30, 0) as world:
@@ -261,22 +262,28 @@ def sliding_sphere(params, v0, frames: int, x0=0.0, spin=None):
     return np.stack(states), ball, cam
 
 
-def test_launch_spin_is_pybullets_sliding_sphere():
-    """A sphere launched without spin: while it slides its spin is the launch spin of its velocity and the time
-    since (to 2% of the rolling spin), far from the rolling spin; once it rolls, the two agree."""
+@pytest.mark.parametrize("friction", [0, 1])
+def test_launch_spin_is_pybullets_sliding_sphere(friction):
+    """A sphere launched without spin, of either rolling friction: while it slides its spin is the launch spin of
+    its velocity and the time since (to 2% of the rolling spin), far from the rolling spin; once it rolls, the
+    two agree. Without the rolling friction's braking the high one's spin is off by up to 0.23 x the rolling spin."""
     params = composed()
     w = params["world"]
-    states, ball, _ = sliding_sphere(params, 2.0, 10, x0=-0.4)
+    states, ball, _ = sliding_sphere(params, 2.0, 10, x0=-0.4, friction=friction)
     mu_g = float(w["lateral_friction"]) * float(w["gravity"])
     r = np.array([ball.radius])
+    braking = ball.rolling_friction * float(w["gravity"]) / r
     sliding = contact_speed(states, np.full(len(states), ball.radius)) > SLIP_SPEED
-    assert sliding[1:4].all() and not sliding[-1]  # slides ~0.12 s from 2 m/s, then rolls
+    assert sliding[1:4].all() and not sliding[-1]  # slides ~0.12 s (0.15 s braked) from 2 m/s, then rolls
+    unbraked = []
     for k, s in enumerate(states):
-        ours = launch_spin(s[None, 7:10], r, k / 30, mu_g)[0]
+        ours = launch_spin(s[None, 7:10], r, k / 30, mu_g, braking)[0]
         rolling = rolling_spin(s[None, 7:10], r)[0]
         assert np.abs(ours - s[10:13])[:2].max() <= 0.02 * np.abs(rolling).max(), (k, ours, s[10:13])
         if sliding[k] and k > 0:
             assert np.abs(rolling - s[10:13])[:2].max() > 0.1 * np.abs(rolling).max()
+        unbraked.append(np.abs(launch_spin(s[None, 7:10], r, k / 30, mu_g)[0] - s[10:13])[:2].max() / np.abs(rolling).max())
+    assert max(unbraked) > 0.1 if friction else max(unbraked) <= 0.02
 
 
 @pytest.mark.parametrize("launch, frames_before", [("rolling", 1), ("rolling", 2), ("still", 1), ("still", 2),

@@ -90,6 +90,41 @@ def test_dihedral_augmentation_is_the_input_of_the_turned_scene(kind):
         np.testing.assert_allclose(got, want, atol=1e-6, err_msg=f"element {element}")
 
 
+THREADS_PROBE = """
+import copy, sys, torch
+from pipeline.cnn import build_model, fuse_batch_norm
+from pipeline.precision import for_inference, rowwise_fc
+torch.manual_seed(0)
+fused = fuse_batch_norm(build_model(13, 6).eval())
+model = for_inference(rowwise_fc(copy.deepcopy(fused)), "float32", prepacked=True)
+batched = for_inference(copy.deepcopy(fused), "float32", prepacked=True)
+xs = [torch.rand(n, 13, 48, 48) for n in (1, 3, 8)]
+outs, plain = {}, {}
+for t in (1, 2):
+    torch.set_num_threads(t)
+    with torch.inference_mode():
+        outs[t], plain[t] = [model(x) for x in xs], [batched(x) for x in xs]
+assert all(torch.equal(a, b) for a, b in zip(outs[1], outs[2])), "RowLinear: other bits on two threads"
+assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(outs[1], plain[1])), "RowLinear: another layer"
+print("batch product thread-invariant:", all(torch.equal(a, b) for a, b in zip(plain[1], plain[2])))
+"""
+
+
+def test_the_cnns_probabilities_do_not_depend_on_the_thread_count():
+    """Evaluate workers run the CNN on cpu.threads / n_jobs threads: with its last layer row by row (RowLinear)
+    every batch gives the same bits on one thread as on two, under the stages' pins (a process of its own);
+    MKL's product of the whole batch did not on the Zen 4 (probabilities ~3e-8 apart)."""
+    import os
+    import subprocess
+    import sys
+
+    from pipeline.cpu import environment
+
+    env = {**os.environ, **environment({"isa": "avx2", "threads": 2})}
+    result = subprocess.run([sys.executable, "-c", THREADS_PROBE], env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
 @pytest.mark.skipif(bf16_missing() is not None, reason="bfloat16 runs natively only with AVX512-BF16 or AMX")
 def test_bfloat16_networks_match_float32():
     torch.manual_seed(0)
