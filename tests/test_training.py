@@ -91,7 +91,7 @@ def test_dihedral_augmentation_is_the_input_of_the_turned_scene(kind):
 
 
 THREADS_PROBE = """
-import copy, sys, torch
+import copy, torch
 from pipeline.cnn import build_model, fuse_batch_norm
 from pipeline.precision import for_inference, rowwise_fc
 torch.manual_seed(0)
@@ -99,14 +99,15 @@ fused = fuse_batch_norm(build_model(13, 6).eval())
 model = for_inference(rowwise_fc(copy.deepcopy(fused)), "float32", prepacked=True)
 batched = for_inference(copy.deepcopy(fused), "float32", prepacked=True)
 xs = [torch.rand(n, 13, 48, 48) for n in (1, 3, 8)]
-outs, plain = {}, {}
+outs = {}
 for t in (1, 2):
     torch.set_num_threads(t)
     with torch.inference_mode():
-        outs[t], plain[t] = [model(x) for x in xs], [batched(x) for x in xs]
+        outs[t] = [model(x) for x in xs]
+with torch.inference_mode():
+    plain = [batched(x) for x in xs]
 assert all(torch.equal(a, b) for a, b in zip(outs[1], outs[2])), "RowLinear: other bits on two threads"
-assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(outs[1], plain[1])), "RowLinear: another layer"
-print("batch product thread-invariant:", all(torch.equal(a, b) for a, b in zip(plain[1], plain[2])))
+assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(outs[2], plain)), "RowLinear: another layer"
 """
 
 
