@@ -371,6 +371,34 @@ def spin_braking(params: dict, settings) -> dict:
                            lambda m: {"spin_error": m["spin_error"]["mean"], **_steps(m)})
 
 
+def through(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.THROUGH` (what a sphere that collided a frame before the last takes
+    of the fit through that collision): the spin error at t+q and the position errors, each setting."""
+    from pipeline.deanimate import THROUGHS
+
+    return module_constant(params, settings, "pipeline.deanimate", "THROUGH", THROUGHS,
+                           lambda m: {"spin_error": m["spin_error"]["mean"], **_steps(m)})
+
+
+def replay_start(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.REPLAY_START` (the replay through a collision in the last frame from the
+    mean velocity over the frame before, or from it less friction's half frame): the spin error at t+q and the
+    position errors, each setting."""
+    from pipeline.deanimate import REPLAY_STARTS
+
+    return module_constant(params, settings, "pipeline.deanimate", "REPLAY_START", REPLAY_STARTS,
+                           lambda m: {"spin_error": m["spin_error"]["mean"], **_steps(m)})
+
+
+def launch_share(params: dict, settings, values=(0.0, 0.25, 0.5, 0.75, 0.9, 1.0)) -> dict:
+    """Ours with each `pipeline.evidence.LAUNCH_SHARE` (0: the launch not read) and the configured one: the
+    label accuracy and the position errors, each setting."""
+    from pipeline.evidence import LAUNCH_SHARE
+
+    return module_constant(params, settings, "pipeline.evidence", "LAUNCH_SHARE", sorted({*values, LAUNCH_SHARE}),
+                           lambda m: {"label_accuracy": m["label_accuracy"], **_steps(m)})
+
+
 def spynet_variants(params: dict) -> dict:
     """The SpyNet trainings `spynet_runs` compares: as configured, a quarter, half and twice the iterations at
     every level, twice the scale at a quarter of the iterations (a pair's training costs ~4x there), the
@@ -393,7 +421,8 @@ def spynet_variants(params: dict) -> dict:
 
 ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
         "accel_sd": accel_sd, "bounce_frames": bounce_frames, "bounce_iterations": bounce_iterations,
-        "spin_braking": spin_braking,
+        "spin_braking": spin_braking, "through": through,
+        "replay_start": replay_start, "launch_share": launch_share,
         "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
         "spynet_floor": spynet_floor}  # `--only`
 
@@ -445,6 +474,10 @@ def main() -> None:
         "accel_sd": {"commit": commit(), "settings": accel_sd(params, settings)},
         "bounce_frames": {"commit": commit(), "settings": bounce_frames(params, settings)},
         "bounce_iterations": {"commit": commit(), "settings": bounce_iterations(params, settings)},
+        "spin_braking": {"commit": commit(), "settings": spin_braking(params, settings)},
+        "through": {"commit": commit(), "settings": through(params, settings)},
+        "replay_start": {"commit": commit(), "settings": replay_start(params, settings)},
+        "launch_share": {"commit": commit(), "settings": launch_share(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

@@ -67,6 +67,18 @@ BOUNCE_ITERATIONS = 6
 # "spin_braking").
 BRAKINGS = ("posterior", "label", "none")
 SPIN_BRAKING = "posterior"
+# What a sphere whose collision came a frame before the last takes of `Deanimator.fit_through`: "state", its
+# velocity and spin where it lands on the last centre; "agreed", its spin there, its velocity only where it lands
+# on both centres after the collision; "spin", its spin alone; "none", no fit (the val numbers:
+# experiments/choices.json, "through").
+THROUGHS = ("state", "agreed", "spin", "none")
+THROUGH = "state"
+# The velocity at t+q-1 that the one-frame replay through a collision in the last frame starts from: "decelerated",
+# the mean velocity over the frame before (c2 - c1) less the half frame of friction that the launch says acts
+# (sliding, or once the sphere rolls, rolling); "mean", that mean velocity as it is (the val numbers:
+# experiments/choices.json, "replay_start").
+REPLAY_STARTS = ("decelerated", "mean")
+REPLAY_START = "decelerated"
 
 
 def launch_spin(velocities: np.ndarray, radii: np.ndarray, elapsed: float, sliding: float,
@@ -239,13 +251,16 @@ class Deanimator:
         """(N, labels) the CNN's probabilities."""
         return self.probabilities(self.cnn_inputs(frames, forward, circles))
 
-    def label(self, probs: np.ndarray, circles: np.ndarray, colours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def label(self, probs: np.ndarray, circles: np.ndarray, colours: np.ndarray,
+              first: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The estimator's labels (N,) and their probabilities (N, labels) from the CNN's probabilities, the
         buffer circles (q, N, 3) and the colours (N, 3): the thesis's takes the CNN's; ours weighs each label
-        by how well its intrinsics explain the motion, the size and the colour (pipeline.evidence)."""
+        by how well its intrinsics explain the motion, the size and the colour (pipeline.evidence), the motion
+        since the launch too where `first` (as in `predict`) says when that was."""
         if self.parts["labels"] == "cnn":
             return probs.argmax(1), probs
-        weights = probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera)
+        launched = None if first is None else first + len(circles) - 1  # frames from the launch to t+q
+        weights = probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera, launched)
         return weights.argmax(1), weights / np.maximum(weights.sum(1, keepdims=True), 1e-300)
 
     def rollout(self, balls, positions, velocities, spins, steps: int, render_steps=(), orientations=None):
@@ -284,8 +299,10 @@ class Deanimator:
             return velocities, rolling_spin(velocities, radii)
         q, sliding = len(circles), float(self.world["lateral_friction"]) * float(self.world["gravity"])
         last = np.inf if first is None else (first + q - 1) / self.fps  # seconds since the launch at t+q
-        if SPIN_BRAKING not in BRAKINGS:
-            raise ValueError(f"SPIN_BRAKING: {SPIN_BRAKING!r}; expected one of {', '.join(BRAKINGS)}")
+        for name, value, choices in (("SPIN_BRAKING", SPIN_BRAKING, BRAKINGS), ("THROUGH", THROUGH, THROUGHS),
+                                     ("REPLAY_START", REPLAY_START, REPLAY_STARTS)):
+            if value not in choices:
+                raise ValueError(f"{name}: {value!r}; expected one of {', '.join(choices)}")
         if SPIN_BRAKING == "posterior" and posterior is not None:
             frictions = posterior @ np.array([float(row["rolling_friction"]) for row in self.meta["labels"]])
         else:
@@ -300,16 +317,23 @@ class Deanimator:
         collided = size > self.replay.collision
         if collided.any():
             cam, before = self.camera, centres[-2]
-            v = cam.velocity_to_world(before, before - centres[-3], radii, self.fps)
+            v = cam.velocity_to_world(before, before - centres[-3], radii, self.fps)  # at t+q-1.5
+            if REPLAY_START == "decelerated":  # friction's half frame to t+q-1, along the motion
+                speed = np.maximum(np.linalg.norm(v[:, :2], axis=1), 1e-12)
+                slides = ~seen_rolling & (2.5 * (sliding - braking) * (last - 1.5 / self.fps) < speed)
+                decel = np.where(slides, sliding, 5.0 / 7.0 * braking)
+                v = v * np.maximum(0.0, 1.0 - 0.5 * decel / self.fps / speed)[:, None]
             states, _ = self.rollout(balls, cam.sphere_centre(before, radii), v,
                                      launch_spin(v, radii, last - 1 / self.fps, sliding, braking), 1)
             carried = collided & (np.abs(cam.project(states[1, :, 0:3]) - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
             velocities = np.where(carried[:, None], states[1, :, 7:10], velocities)
             spins[carried] = states[1, carried, 10:13]
             earlier = collided & ~carried  # a collision between t+q-2 and t+q-1 (or one the replay missed)
-            if earlier.any():
-                v, s, landed = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps, sliding, braking)
-                velocities = np.where(landed[:, None], v, velocities)
+            if earlier.any() and THROUGH != "none":
+                v, s, landed, agreed = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps, sliding,
+                                                        braking)
+                taken = {"state": landed, "agreed": agreed, "spin": np.zeros_like(landed)}[THROUGH]
+                velocities = np.where(taken[:, None], v, velocities)
                 spins[landed] = s[landed]
         if BOUNCE_FRAMES:
             v, s, bounced = self.fit_bounces(centres[-3:], balls, velocities, ~collided, last, sliding, braking)
@@ -413,7 +437,8 @@ class Deanimator:
         velocity before it no frame shows: the velocities at the first frame that, played two frames in PyBullet
         (launch spins; the others at their own velocities), land on the other two (Gauss-Newton on forward
         differences, from the velocity after and its reflections off either wall). Returns the velocities and
-        spins (N, 3) at the last frame and which spheres' fits landed within REPLAY_AGREEMENT there."""
+        spins (N, 3) at the last frame, which spheres' fits landed within REPLAY_AGREEMENT there and which within
+        it at both frames."""
         cam, fps = self.camera, self.fps
         radii = np.array([b.radius for b in balls])
         c1, c2, c3 = centres
@@ -446,9 +471,10 @@ class Deanimator:
                 if np.abs(step).max() < 1e-3:
                     break
             fit, end = play(x)
-        ok = np.zeros(len(balls), bool)
-        ok[idx] = np.abs(fit - seen).reshape(len(idx), 2, 2)[:, 1].sum(axis=1) <= REPLAY_AGREEMENT
-        return end[:, 7:10], end[:, 10:13], ok
+        near = np.abs(fit - seen).reshape(len(idx), 2, 2).sum(axis=2) <= REPLAY_AGREEMENT  # (fits, frames)
+        ok, both = np.zeros(len(balls), bool), np.zeros(len(balls), bool)
+        ok[idx], both[idx] = near[:, 1], near.all(axis=1)
+        return end[:, 7:10], end[:, 10:13], ok, both
 
     def decide(self, balls, posterior: np.ndarray, positions, velocities, spins, steps: int):
         """(balls, states): of the rollouts under the CANDIDATES most likely label assignments (each sphere's
@@ -558,7 +584,7 @@ class Deanimator:
             ratio, shading = self.calibration
             circles = np.concatenate([circles[..., :2], circles[..., 2:] / ratio], axis=-1)
             colours = np.clip(colours / shading, 0.0, 1.0)
-        cnn_labels, (labels, posterior) = probs.argmax(1), self.label(probs, circles, colours)
+        cnn_labels, (labels, posterior) = probs.argmax(1), self.label(probs, circles, colours, first)
         timings["cnn"] = time.perf_counter() - began
 
         began = time.perf_counter()

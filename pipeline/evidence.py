@@ -25,6 +25,9 @@ OTHER_RANGE = 20.0   # px/frame^2: the spread of a collision's second difference
 MOTION_FLOOR = 0.05  # the motion outweighs the CNN by at most 1 / MOTION_FLOOR (a rare slip, a bad centre)
 REST_SPEED = 0.1     # px/frame: below it a sphere has come to rest
 REST_FLOOR = 0.05    # rest weighs the frictions, but no surer than 1 / REST_FLOOR
+# The share of buffers whose spheres have met nothing since their launch without spin (`launched`): there the
+# launch says how each friction decelerates them (`launch_deceleration`; the val sweep: experiments.choices).
+LAUNCH_SHARE = 0.75
 # Size and colour (appearance_likelihood).
 RADIUS_SD = 0.5      # px: circle fits are good to ~0.05 px; sizes of one set differ by >= 5 px
 CHROMA_SD = 0.02     # of r, g, b / (r + g + b): shading scales a flat colour's brightness, not its chromaticity
@@ -46,7 +49,44 @@ def _floored(x: np.ndarray, floor: float, top=1.0) -> np.ndarray:
     return (1 - floor) * x / top + floor
 
 
-def friction_likelihood(circles: np.ndarray, replay) -> np.ndarray:
+def _launched(v0: np.ndarray, times, slide: float, brake: np.ndarray, decel: np.ndarray) -> list[np.ndarray]:
+    """The distance at each of `times` (frames) of a sphere launched without spin at speed v0 (px/frame):
+    it slides at `slide` (mu_l g) and spins up at 2.5 (slide - brake) (its rolling friction's braking c g / r)
+    until it rolls, then decelerates by `decel` ((5/7) c g / r) until it stops (px/frame^2 throughout)."""
+    t_roll = v0 / np.maximum(3.5 * slide - 2.5 * brake, 1e-12)
+    v_roll = v0 - slide * t_roll
+    x_roll = v0 * t_roll - slide * t_roll ** 2 / 2
+    out = []
+    for t in times:
+        rolled = np.minimum(np.maximum(t - t_roll, 0.0), v_roll / np.maximum(decel, 1e-12))  # until it stops
+        out.append(np.where(t <= t_roll, v0 * t - slide * t ** 2 / 2,
+                            x_roll + v_roll * rolled - decel * rolled ** 2 / 2))
+    return out
+
+
+def launch_deceleration(speed: np.ndarray, launched: float, slide: float, decel: np.ndarray) -> np.ndarray:
+    """(N, K) the second difference along the motion (a deceleration) of the last three centres of spheres
+    launched without spin `launched` frames before the last centre, whose central difference there has size
+    `speed` (N,), under each rolling deceleration (N, K); px and frames. From the launch speed v0 that gives
+    that central difference: the distance over the two frames is linear in v0 where the sphere slides or rolls
+    throughout them and quadratic where it starts rolling between them; it grows with v0, so one of the three
+    solutions lies in its own range (a sphere that stops inside them: as if it rolled on, off by < 0.1 px)."""
+    t0, t2 = launched - 2.0, launched
+    d = 2 * np.broadcast_to(np.asarray(speed, dtype=float)[:, None], decel.shape)
+    brake = 7.0 / 5.0 * decel  # c g / r
+    k = 3.5 * slide - 2.5 * brake  # it rolls at t = v0 / k, at the speed rho v0
+    rho = 1 - slide / k
+    sliding = (d + slide * (t2 ** 2 - t0 ** 2) / 2) / 2
+    rolling = (d + decel * (t0 + t2)) / (2 * rho + 2 * decel / k)
+    a, b = (slide - decel) / (2 * k ** 2), rho * t2 + decel * t2 / k - t0
+    c = slide * t0 ** 2 / 2 - decel * t2 ** 2 / 2 - d
+    between = (-b + np.sqrt(np.maximum(b ** 2 - 4 * a * c, 0.0))) / (2 * a)
+    v0 = np.where(sliding >= k * t2, sliding, np.where(rolling <= k * t0, rolling, between))
+    x0, x1, x2 = _launched(v0, (t0, launched - 1.0, t2), slide, brake, decel)
+    return -(x2 - 2 * x1 + x0)
+
+
+def friction_likelihood(circles: np.ndarray, replay, launched: float | None = None) -> np.ndarray:
     """(N, K): how well each of `replay.rolling_frictions` explains the motion of the buffer circles (q, N, 3).
 
     The second difference of the last three centres, along the first displacement d1 (s, a
@@ -59,6 +99,10 @@ def friction_likelihood(circles: np.ndarray, replay) -> np.ndarray:
     Rolling and slipping keep to a line: p ~ N(0, ACCEL_SD). Each row is scaled to a maximum of
     one and floored by MOTION_FLOOR. A sphere at rest has stopped, which a friction does at a
     rate proportional to a_k, so rest also weighs each friction by a_k (floored by REST_FLOOR).
+    Where the launch is known (`launched`: frames from the launch without spin to the last centre), a sphere
+    that has met nothing since (the share LAUNCH_SHARE of the rolling and slipping ones) decelerates as
+    `launch_deceleration` says for each friction: the rolling friction brakes the spin-up, so a sphere of the
+    higher one slides for longer.
     A buffer shorter than three frames says nothing (all ones).
     """
     n, k = circles.shape[1], len(replay.rolling_frictions)
@@ -79,8 +123,11 @@ def friction_likelihood(circles: np.ndarray, replay) -> np.ndarray:
     into_rolling = (_cdf((s - lo) / sd) - _cdf((s - hi) / sd)) / np.maximum(hi - lo, sd)
     sliding = _pdf(s, slide, sd)
     line = _pdf(p, 0.0, sd)
-    like = (((1 - SLIPPING - OTHER) * _pdf(s, e, sd) + SLIPPING * (into_rolling + sliding) / 2) * line
-            + OTHER / (2 * OTHER_RANGE) ** 2)
+    like_s = (1 - SLIPPING - OTHER) * _pdf(s, e, sd) + SLIPPING * (into_rolling + sliding) / 2
+    if launched is not None and launched >= 2 and LAUNCH_SHARE > 0:
+        expected = launch_deceleration(m.speed, float(launched), slide, a)
+        like_s = LAUNCH_SHARE * (1 - OTHER) * _pdf(s, expected, sd) + (1 - LAUNCH_SHARE) * like_s
+    like = like_s * line + OTHER / (2 * OTHER_RANGE) ** 2
     like = _floored(like, MOTION_FLOOR, like.max(axis=1, keepdims=True))
     rest = (m.speed < REST_SPEED) & (m.size[:, 0] <= SMOOTH)  # slow, and not struck
     top = np.maximum(a.max(axis=1, keepdims=True), 1e-300)  # frictionless worlds: every a_k is 0
@@ -108,8 +155,10 @@ def appearance_likelihood(circles: np.ndarray, colours: np.ndarray, labels: list
     return _floored(size, APPEARANCE_FLOOR) * _floored(colour, APPEARANCE_FLOOR)
 
 
-def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera) -> np.ndarray:
+def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera,
+                   launched: float | None = None) -> np.ndarray:
     """(N, labels): the motion's, the size's and the colour's likelihood of each label."""
     index = {float(f): j for j, f in enumerate(replay.rolling_frictions)}
     column = [index[float(row["rolling_friction"])] for row in labels]  # KeyError: a friction the replay lacks
-    return friction_likelihood(circles, replay)[:, column] * appearance_likelihood(circles, colours, labels, camera)
+    return (friction_likelihood(circles, replay, launched)[:, column]
+            * appearance_likelihood(circles, colours, labels, camera))

@@ -10,8 +10,10 @@ from pipeline.cnn_inputs import flow_boxes, proposal_input
 from pipeline.deanimate import Deanimator, launch_spin, renderer_calibration, start_flows
 from pipeline.errors import DataError
 from pipeline.dataset import load_simulation, write_simulation
+from pipeline.evidence import friction_likelihood, launch_deceleration
 from pipeline.evaluation import SLIP_SPEED, TRUE_SPINS, Score, conditions, contact_speed, score_window
 from pipeline.generate import simulate
+from pipeline.motion import Replay
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.scene import label_table
 from pipeline.spynet import SpyNet
@@ -326,6 +328,62 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
     if frames_before == 3:
         monkeypatch.setattr("pipeline.deanimate.BOUNCE_FRAMES", 0)
         assert spin_error("ours") > size, truth[10:13]
+
+
+@pytest.mark.parametrize("friction", [0, 1])
+def test_launch_deceleration_is_pybullets_sliding_sphere(friction):
+    """A sphere launched without spin slides, then rolls: the second difference of its last three centres that
+    `launch_deceleration` gives for its own rolling friction is PyBullet's, frame by frame through the change
+    from sliding (1.4 px/frame^2) to rolling (to 0.05 px/frame^2: PyBullet's steps inside a frame place the
+    change to 1/8 frame); the other friction's is off by more than 1 in the frames of the change (it rolls
+    sooner or later). That is what the evidence reads: at the frame where they part most, the motion's
+    likelihood favours the true friction by more than 5:1 with the launch known (`friction_likelihood(launched=)`),
+    by less than 2:1 without it."""
+    params = composed()
+    w = params["world"]
+    states, ball, cam = sliding_sphere(params, 2.0, 10, x0=-0.4, friction=friction)
+    px = cam.project(states[:, 0:3])
+    replay = Replay(cam, w, 30, [float(c) for c in w["rolling_frictions"]])
+    radius_px = float(cam.sphere_radius_px(ball.radius, ball.radius))
+    decel = replay.rolling_decelerations(np.array([radius_px]))  # (1, K)
+    seen, ours, other = [], [], []
+    for e in range(2, len(px)):
+        c1, c2, c3 = px[e - 2], px[e - 1], px[e]
+        along = (c2 - c1) / np.linalg.norm(c2 - c1)
+        seen.append(-(c3 - 2 * c2 + c1) @ along)
+        expected = launch_deceleration(np.array([np.linalg.norm(c3 - c1) / 2]), float(e), replay.sliding, decel)
+        ours.append(expected[0, friction])
+        other.append(expected[0, 1 - friction])
+    seen, ours, other = map(np.array, (seen, ours, other))
+    assert seen.max() > 1.3 and seen.min() < 0.3  # slides, then rolls
+    np.testing.assert_allclose(ours, seen, atol=0.05)
+    assert np.abs(other - seen).max() > 1.0
+    e = 2 + int(np.abs(other - seen).argmax())  # the evidence at that frame: the launch tells the frictions apart
+    circles = np.concatenate([px[e - 2:e + 1, None], np.full((3, 1, 1), radius_px)], axis=-1)
+    launched, unknown = friction_likelihood(circles, replay, float(e))[0], friction_likelihood(circles, replay)[0]
+    assert launched[friction] / launched[1 - friction] > 5 and unknown.max() / unknown.min() < 2
+
+
+def test_the_replay_starts_from_the_velocity_at_the_frame_before(tmp_path, monkeypatch):
+    """A sphere launched without spin at 3 m/s slides into a wall in the buffer's last frame: ours replays that
+    frame from t+q-1, at the velocity there, which is the mean over the frame before less half a frame of
+    sliding (`REPLAY_START` "decelerated"; the velocity at t+q within 0.5% of the truth); the mean alone lands 2%
+    off."""
+    params = composed()
+    r = float(params["world"]["radii"][1])
+    states, ball, cam = sliding_sphere(params, 3.0, 10)
+    bounce = int(np.argmax(np.diff(states[:, 7]) < -1.5))
+    q, t = 3, bounce - 2
+    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]
+    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    error = {}
+    for start in ("decelerated", "mean"):
+        monkeypatch.setattr("pipeline.deanimate.REPLAY_START", start)
+        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
+        velocity, _ = d.motion(circles, [ball], states[t + q][None, 7:10].copy(), t + 1)
+        error[start] = np.abs(velocity[0, :2] - states[t + q, 7:9]).max() / 3.0
+    assert error["decelerated"] < 0.005 and error["mean"] > 0.015, error
 
 
 def test_the_true_spin_references_replace_only_the_estimators_spin(sims, tmp_path):
