@@ -209,16 +209,17 @@ def detector_inputs(params: dict, settings, flows) -> dict:
 
 def appearance_and_motion(params: dict, settings) -> dict:
     """What the evidence's noise levels stand for, on the val split: the chromaticity error of our proposals'
-    mean colour, the share of spheres slipping at t+q (contact-point speed > 0.02 m/s) and the share of
+    mean colour, the share of spheres slipping at t+q (contact-point speed > 0.02 m/s), the share of
     windows whose buffer holds a collision (a sphere's true speed between the buffer frames changes by more than
-    pipeline.motion.COLLISION, 3 px/frame², more than friction can)."""
+    pipeline.motion.COLLISION, 3 px/frame², more than friction can) and the share of spheres that met nothing
+    from their launch to t+q (no such change since the clip's first frame)."""
     import pandas as pd
 
     out = {}
     for setting in settings:
         table = pd.read_parquet(Path("data/proposals") / setting / "farneback" / f"{SPLIT}.parquet")
         table = table[(table["detector"] == "ours") & (table["gt_ball"] >= 0)].drop_duplicates(["sim", "window", "proposal"])
-        chroma_err, slipping, collisions, windows = [], [], 0, 0
+        chroma_err, slipping, collisions, windows, untouched = [], [], 0, 0, []
         q = int(params["buffer"]["q"])
         for sim_index, rows in table.groupby("sim"):
             folder = Path("data/sims") / setting / SPLIT / f"sim-{int(sim_index):05d}"
@@ -234,8 +235,10 @@ def appearance_and_motion(params: dict, settings) -> dict:
                 collisions += bool((np.abs(np.diff(speed[:, t + 1:t + q], axis=1)) > COLLISION).any())
                 radius = np.array([sim.balls[i].radius for i in range(len(sim.balls))])
                 slipping += (contact_speed(sim.states[:, t + q], radius) > 0.02).tolist()
+                untouched += (np.abs(np.diff(speed[:, :t + q], axis=1)) <= COLLISION).all(axis=1).tolist()
         out[setting] = {"chroma_error": {"mean": float(np.mean(chroma_err)), "p95": float(np.percentile(chroma_err, 95))},
-                        "slipping_share": float(np.mean(slipping)), "collision_windows_share": collisions / windows}
+                        "slipping_share": float(np.mean(slipping)), "collision_windows_share": collisions / windows,
+                        "launch_share": float(np.mean(untouched))}
     return out
 
 

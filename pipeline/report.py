@@ -554,6 +554,10 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                      " / ".join(fmt(ev[s]["slipping_share"], 3) for s in settings if s in ev)])
         rows.append([f"`OTHER` {OTHER} (pipeline/evidence.py)", "share of windows with a collision in the buffer, val",
                      " / ".join(fmt(ev[s]["collision_windows_share"], 3) for s in settings if s in ev)])
+        if all("launch_share" in ev[s] for s in settings if s in ev):
+            rows.append([f"`LAUNCH_SHARE` {LAUNCH_SHARE} (pipeline/evidence.py)",
+                         "share of spheres that met nothing from their launch to t+q, val",
+                         " / ".join(fmt(ev[s]["launch_share"], 3) for s in settings if s in ev)])
     out += [f"Values per setting ({' / '.join(settings)}):", "", table(["constant", "val number", "value"], rows), "",
             "Not tuned on any split: the detectors' thresholds (set from the geometry: a circle's fit residual, the "
             "sizes a set can hold) and our circle refinement's margins (`EDGE_SOFTNESS` in pipeline/detection.py: "
