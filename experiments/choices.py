@@ -338,6 +338,10 @@ def _steps(m: dict) -> dict:
             "position_20": m["position_error"]["20"]["mean"]}
 
 
+def _spin_and_steps(m: dict) -> dict:
+    return {"spin_error": m["spin_error"]["mean"], **_steps(m)}
+
+
 def sliding_band(params: dict, settings, bands=(1.0, 1.25, 1.5, 2.0)) -> dict:
     """Ours with each `pipeline.motion.SLIDING_BAND`: the position error at steps 1 and 20 and the velocity error
     at step 1, each setting."""
@@ -370,8 +374,7 @@ def spin_braking(params: dict, settings) -> dict:
     the position errors, each setting."""
     from pipeline.deanimate import BRAKINGS
 
-    return module_constant(params, settings, "pipeline.deanimate", "SPIN_BRAKING", BRAKINGS,
-                           lambda m: {"spin_error": m["spin_error"]["mean"], **_steps(m)})
+    return module_constant(params, settings, "pipeline.deanimate", "SPIN_BRAKING", BRAKINGS, _spin_and_steps)
 
 
 def through(params: dict, settings) -> dict:
@@ -379,8 +382,7 @@ def through(params: dict, settings) -> dict:
     of the fit through that collision): the spin error at t+q and the position errors, each setting."""
     from pipeline.deanimate import THROUGHS
 
-    return module_constant(params, settings, "pipeline.deanimate", "THROUGH", THROUGHS,
-                           lambda m: {"spin_error": m["spin_error"]["mean"], **_steps(m)})
+    return module_constant(params, settings, "pipeline.deanimate", "THROUGH", THROUGHS, _spin_and_steps)
 
 
 def replay_start(params: dict, settings) -> dict:
@@ -389,8 +391,7 @@ def replay_start(params: dict, settings) -> dict:
     position errors, each setting."""
     from pipeline.deanimate import REPLAY_STARTS
 
-    return module_constant(params, settings, "pipeline.deanimate", "REPLAY_START", REPLAY_STARTS,
-                           lambda m: {"spin_error": m["spin_error"]["mean"], **_steps(m)})
+    return module_constant(params, settings, "pipeline.deanimate", "REPLAY_START", REPLAY_STARTS, _spin_and_steps)
 
 
 def launch_share(params: dict, settings, values=(0.0, 0.25, 0.5, 0.75, 0.9, 1.0)) -> dict:
