@@ -117,6 +117,7 @@ stages:
       - pipeline/detection.py
       - pipeline/errors.py
       - pipeline/flow.py
+      - pipeline/launch.py
       - pipeline/metrics.py
       - pipeline/motion.py
       - pipeline/physics.py
@@ -235,6 +236,7 @@ stages:
       - pipeline/evaluation.py
       - pipeline/evidence.py
       - pipeline/flow.py
+      - pipeline/launch.py
       - pipeline/metrics.py
       - pipeline/motion.py
       - pipeline/physics.py
@@ -325,6 +327,7 @@ stages:
       - pipeline/evidence.py
       - pipeline/flow.py
       - pipeline/generate.py
+      - pipeline/launch.py
       - pipeline/metrics.py
       - pipeline/motion.py
       - pipeline/physics.py

@@ -21,12 +21,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.cnn import fuse_batch_norm, load_checkpoint  # noqa: E402
+from pipeline.cnn import load_checkpoint  # noqa: E402
 from pipeline.cnn_inputs import MAIN_INPUT  # noqa: E402
 from pipeline.config import load_params  # noqa: E402
 from pipeline.dataset import load_simulation, sim_dirs  # noqa: E402
 from pipeline.flow import gray, ground_truth_flow, load_flow, spynet_flows  # noqa: E402
-from pipeline.precision import bf16_missing, for_inference  # noqa: E402
+from pipeline.precision import bf16_missing, classifier, for_inference  # noqa: E402
 from pipeline.spynet import load_checkpoint as load_spynet  # noqa: E402
 from stages import paths  # noqa: E402
 from stages.train import build_dataset  # noqa: E402
@@ -36,8 +36,7 @@ def labels(params: dict, setting: str, flow: str) -> tuple[int, int, float, floa
     """(proposals, labels that differ, float32 accuracy, bf16 accuracy)."""
     cnn, _ = load_checkpoint(paths.model(setting, flow, MAIN_INPUT), setting, MAIN_INPUT)
     x, y = build_dataset(setting, flow, "val", params, MAIN_INPUT, params["train"], progress=False)
-    fused = fuse_batch_norm(cnn)
-    nets = {p: for_inference(copy.deepcopy(fused), p, prepacked=True) for p in ("float32", "bfloat16")}
+    nets = {p: classifier(cnn, p) for p in ("float32", "bfloat16")}
     with torch.inference_mode():  # three proposals a call, as in a window
         l32, l16 = (np.concatenate([net(torch.from_numpy(x[i:i + 3])).argmax(1).numpy() for i in range(0, len(x), 3)])
                     for net in nets.values())

@@ -29,15 +29,15 @@ import numpy as np
 import torch
 
 from pipeline.camera import Camera
-from pipeline.cnn import fuse_batch_norm
 from pipeline.cnn_inputs import flow_boxes, proposal_input
 from pipeline.detection import detect
 from pipeline.errors import ConfigError
 from pipeline.evidence import label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
+from pipeline.launch import ROLLING, launch_spin, still_sliding
 from pipeline.metrics import mean_l1
 from pipeline.physics import Ball, World, rolling_spin
-from pipeline.precision import for_inference, rowwise_fc
+from pipeline.precision import classifier, for_inference
 from pipeline.motion import REPLAY_AGREEMENT, Replay, buffer_motion, fitted_centre
 from pipeline.proposals import mean_colour, window_proposals
 
@@ -79,21 +79,6 @@ THROUGH = "state"
 # experiments/choices.json, "replay_start").
 REPLAY_STARTS = ("decelerated", "mean")
 REPLAY_START = "decelerated"
-
-
-def launch_spin(velocities: np.ndarray, radii: np.ndarray, elapsed: float, sliding: float,
-                braking: np.ndarray | float = 0.0) -> np.ndarray:
-    """(N, 3) the spin of spheres launched without spin `elapsed` seconds ago that have slid since, at their
-    velocities (N, 3) m/s. Sliding friction (`sliding` = mu_l g, m/s^2) slows a solid sphere by mu_l g and
-    spins it up at (5/2) mu_l g / r; its rolling friction c, a torque c m g against the spin in Bullet (the
-    one that decelerates a rolling sphere by (5/7) c g / r), spins it down at (5/2) c g / r^2, `braking` = c g / r
-    (N,) m/s^2. So r |omega| = (5/2) (mu_l g - c g / r) t until it reaches |v| and the sphere rolls: the rolling
-    spin times min(1, 2.5 (mu_l g - c g / r) t / |v|) (c = 0.01, r = 0.07 m: 29% below the spin without c).
-    (On val, spin from the true linear state at t+q, position error at step 20: mass 9.75 px with the rolling
-    spin, 8.72 with this.)"""
-    speed = np.linalg.norm(np.asarray(velocities)[:, :2], axis=1)
-    share = np.minimum(1.0, 2.5 * (sliding - np.asarray(braking)) * elapsed / np.maximum(speed, 1e-12))
-    return rolling_spin(velocities, radii) * share[:, None]
 
 
 @dataclass
@@ -199,12 +184,20 @@ def estimator_parts(estimator: str, evaluate: dict) -> dict:
     return {part: evaluate[part] for part in PARTS}
 
 
+def check_choices() -> None:
+    """ValueError naming a module choice of `Deanimator.motion` set (by a sweep) to none of its choices."""
+    for name, value, choices in (("SPIN_BRAKING", SPIN_BRAKING, BRAKINGS), ("THROUGH", THROUGH, THROUGHS),
+                                 ("REPLAY_START", REPLAY_START, REPLAY_STARTS)):
+        if value not in choices:
+            raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
+
+
 class Deanimator:
     def __init__(self, cnn, meta: dict, params: dict, camera: Camera, fps: int, flow: str, estimator: str,
                  spynet=None):
+        check_choices()
         precision = params["evaluate"]["precision"]
-        fused = fuse_batch_norm(copy.deepcopy(cnn))
-        self.cnn = for_inference(rowwise_fc(fused) if precision == "float32" else fused, precision, prepacked=True)
+        self.cnn = classifier(cnn, precision)
         self.spynet = for_inference(copy.deepcopy(spynet), precision) if spynet is not None else None
         self.meta, self.params = meta, params
         # Ours' CNN reads flow only under its proposals, so in float32 SpyNet refines only there
@@ -299,10 +292,6 @@ class Deanimator:
             return velocities, rolling_spin(velocities, radii)
         q, sliding = len(circles), float(self.world["lateral_friction"]) * float(self.world["gravity"])
         last = np.inf if first is None else (first + q - 1) / self.fps  # seconds since the launch at t+q
-        for name, value, choices in (("SPIN_BRAKING", SPIN_BRAKING, BRAKINGS), ("THROUGH", THROUGH, THROUGHS),
-                                     ("REPLAY_START", REPLAY_START, REPLAY_STARTS)):
-            if value not in choices:
-                raise ValueError(f"{name}: {value!r}; expected one of {', '.join(choices)}")
         if SPIN_BRAKING == "posterior" and posterior is not None:
             frictions = posterior @ np.array([float(row["rolling_friction"]) for row in self.meta["labels"]])
         else:
@@ -320,8 +309,8 @@ class Deanimator:
             v = cam.velocity_to_world(before, before - centres[-3], radii, self.fps)  # at t+q-1.5
             if REPLAY_START == "decelerated":  # friction's half frame to t+q-1, along the motion
                 speed = np.maximum(np.linalg.norm(v[:, :2], axis=1), 1e-12)
-                slides = ~seen_rolling & (2.5 * (sliding - braking) * (last - 1.5 / self.fps) < speed)
-                decel = np.where(slides, sliding, 5.0 / 7.0 * braking)
+                slides = ~seen_rolling & still_sliding(speed, last - 1.5 / self.fps, sliding, braking)
+                decel = np.where(slides, sliding, ROLLING * braking)
                 v = v * np.maximum(0.0, 1.0 - 0.5 * decel / self.fps / speed)[:, None]
             states, _ = self.rollout(balls, cam.sphere_centre(before, radii), v,
                                      launch_spin(v, radii, last - 1 / self.fps, sliding, braking), 1)

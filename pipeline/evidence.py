@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from pipeline.launch import launch_deceleration
 from pipeline.motion import SMOOTH, buffer_motion
 
 # The motion (friction_likelihood): second differences of the buffer centres, px/frame^2.
@@ -47,43 +48,6 @@ def _cdf(z) -> np.ndarray:
 def _floored(x: np.ndarray, floor: float, top=1.0) -> np.ndarray:
     """x / top, in [0, 1], lifted to [floor, 1]: no hypothesis is ruled out by more than 1 / floor."""
     return (1 - floor) * x / top + floor
-
-
-def _launched(v0: np.ndarray, times, slide: float, brake: np.ndarray, decel: np.ndarray) -> list[np.ndarray]:
-    """The distance at each of `times` (frames) of a sphere launched without spin at speed v0 (px/frame):
-    it slides at `slide` (mu_l g) and spins up at 2.5 (slide - brake) (its rolling friction's braking c g / r)
-    until it rolls, then decelerates by `decel` ((5/7) c g / r) until it stops (px/frame^2 throughout)."""
-    t_roll = v0 / np.maximum(3.5 * slide - 2.5 * brake, 1e-12)
-    v_roll = v0 - slide * t_roll
-    x_roll = v0 * t_roll - slide * t_roll ** 2 / 2
-    out = []
-    for t in times:
-        rolled = np.minimum(np.maximum(t - t_roll, 0.0), v_roll / np.maximum(decel, 1e-12))  # until it stops
-        out.append(np.where(t <= t_roll, v0 * t - slide * t ** 2 / 2,
-                            x_roll + v_roll * rolled - decel * rolled ** 2 / 2))
-    return out
-
-
-def launch_deceleration(speed: np.ndarray, launched: float, slide: float, decel: np.ndarray) -> np.ndarray:
-    """(N, K) the second difference along the motion (a deceleration) of the last three centres of spheres
-    launched without spin `launched` frames before the last centre, whose central difference there has size
-    `speed` (N,), under each rolling deceleration (N, K); px and frames. From the launch speed v0 that gives
-    that central difference: the distance over the two frames is linear in v0 where the sphere slides or rolls
-    throughout them and quadratic where it starts rolling between them; it grows with v0, so one of the three
-    solutions lies in its own range (a sphere that stops inside them: as if it rolled on, off by < 0.1 px)."""
-    t0, t2 = launched - 2.0, launched
-    d = 2 * np.broadcast_to(np.asarray(speed, dtype=float)[:, None], decel.shape)
-    brake = 7.0 / 5.0 * decel  # c g / r
-    k = 3.5 * slide - 2.5 * brake  # it rolls at t = v0 / k, at the speed rho v0
-    rho = 1 - slide / k
-    sliding = (d + slide * (t2 ** 2 - t0 ** 2) / 2) / 2
-    rolling = (d + decel * (t0 + t2)) / (2 * rho + 2 * decel / k)
-    a, b = (slide - decel) / (2 * k ** 2), rho * t2 + decel * t2 / k - t0
-    c = slide * t0 ** 2 / 2 - decel * t2 ** 2 / 2 - d
-    between = (-b + np.sqrt(np.maximum(b ** 2 - 4 * a * c, 0.0))) / (2 * a)
-    v0 = np.where(sliding >= k * t2, sliding, np.where(rolling <= k * t0, rolling, between))
-    x0, x1, x2 = _launched(v0, (t0, launched - 1.0, t2), slide, brake, decel)
-    return -(x2 - 2 * x1 + x0)
 
 
 def friction_likelihood(circles: np.ndarray, replay, launched: float | None = None) -> np.ndarray:

@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from pipeline.launch import ROLLING
+
 # Second differences (pixels per frame^2) that separate the regimes of our estimator.
 SMOOTH = 0.25     # rolling deceleration is ~0.02 px/frame^2; centre noise gives ~0.1
 COLLISION = 3.0   # sliding friction decelerates by at most mu_l g (~1.4 px/frame^2 at 256 px/m)
@@ -127,7 +129,7 @@ class Replay:
         """(N, K): a solid sphere rolling against rolling friction c decelerates by (5/7) c g / r
         (radii in pixels, default the window's `radii_px`)."""
         radii = self.camera.sphere_radius_m(self.radii_px if radii_px is None else radii_px)
-        return 5.0 / 7.0 * self.rolling_frictions[None, :] * float(self.world["gravity"]) / radii[:, None] * self.px
+        return ROLLING * self.rolling_frictions[None, :] * float(self.world["gravity"]) / radii[:, None] * self.px
 
     def rolling(self, size: np.ndarray, decel: np.ndarray) -> np.ndarray:
         """(N,) whether a second difference of this size (N,) is rolling, not sliding: nearer to the

@@ -11,6 +11,7 @@ pooling and linear layers alone (the ResNet) can also hold its bf16 weights in o
 
 from __future__ import annotations
 
+import copy
 import os
 
 import torch
@@ -98,3 +99,12 @@ def for_inference(model: nn.Module, precision: str, prepacked: bool = False) -> 
     if prepacked and dtype == torch.bfloat16:
         return Prepacked(model.eval()).eval()
     return Cast(model.eval(), dtype).eval()
+
+
+def classifier(cnn: nn.Module, precision: str) -> nn.Module:
+    """The CNN as the estimators run it: a copy with every BatchNorm folded (pipeline.cnn.fuse_batch_norm), in
+    `precision`: in float32 its last layer row by row (RowLinear), in bfloat16 prepacked."""
+    from pipeline.cnn import fuse_batch_norm
+
+    fused = fuse_batch_norm(copy.deepcopy(cnn))
+    return for_inference(rowwise_fc(fused) if precision == "float32" else fused, precision, prepacked=True)

@@ -7,10 +7,11 @@ import torch
 from pipeline.camera import Camera
 from pipeline.cnn import build_model, load_checkpoint, save_checkpoint
 from pipeline.cnn_inputs import flow_boxes, proposal_input
-from pipeline.deanimate import Deanimator, launch_spin, renderer_calibration, start_flows
+from pipeline.deanimate import Deanimator, renderer_calibration, start_flows
 from pipeline.errors import DataError
 from pipeline.dataset import load_simulation, write_simulation
-from pipeline.evidence import friction_likelihood, launch_deceleration
+from pipeline.evidence import friction_likelihood
+from pipeline.launch import launch_deceleration, launch_spin
 from pipeline.evaluation import SLIP_SPEED, TRUE_SPINS, Score, conditions, contact_speed, score_window
 from pipeline.generate import simulate
 from pipeline.motion import Replay

@@ -93,11 +93,11 @@ def test_dihedral_augmentation_is_the_input_of_the_turned_scene(kind):
 THREADS_PROBE = """
 import copy, torch
 from pipeline.cnn import build_model, fuse_batch_norm
-from pipeline.precision import for_inference, rowwise_fc
+from pipeline.precision import classifier, for_inference
 torch.manual_seed(0)
-fused = fuse_batch_norm(build_model(13, 6).eval())
-model = for_inference(rowwise_fc(copy.deepcopy(fused)), "float32", prepacked=True)
-batched = for_inference(copy.deepcopy(fused), "float32", prepacked=True)
+cnn = build_model(13, 6).eval()
+model = classifier(cnn, "float32")
+batched = for_inference(fuse_batch_norm(copy.deepcopy(cnn)), "float32", prepacked=True)
 xs = [torch.rand(n, 13, 48, 48) for n in (1, 3, 8)]
 outs = {}
 for t in (1, 2):
