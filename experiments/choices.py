@@ -394,6 +394,21 @@ def replay_start(params: dict, settings) -> dict:
     return module_constant(params, settings, "pipeline.deanimate", "REPLAY_START", REPLAY_STARTS, _spin_and_steps)
 
 
+def wall_spin(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.WALL_SPIN` (the spin about the vertical that a wall left more than
+    BOUNCE_FRAMES frames before gives, played in PyBullet, or none): the spin error at t+q and the position
+    errors, each setting."""
+    from pipeline.deanimate import WALL_SPINS
+
+    return module_constant(params, settings, "pipeline.deanimate", "WALL_SPIN", WALL_SPINS, _spin_and_steps)
+
+
+def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
+    """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
+    not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
+    return module_constant(params, settings, "pipeline.deanimate", "WALL_ITERATIONS", values, _spin_and_steps)
+
+
 def launch_share(params: dict, settings, values=(0.0, 0.25, 0.5, 0.75, 0.9, 1.0)) -> dict:
     """Ours with each `pipeline.evidence.LAUNCH_SHARE` (0: the launch not read) and the configured one: the
     label accuracy and the position errors, each setting."""
@@ -426,7 +441,8 @@ def spynet_variants(params: dict) -> dict:
 ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
         "accel_sd": accel_sd, "bounce_frames": bounce_frames, "bounce_iterations": bounce_iterations,
         "spin_braking": spin_braking, "through": through,
-        "replay_start": replay_start, "launch_share": launch_share,
+        "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
+        "wall_iterations": wall_iterations,
         "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
         "spynet_floor": spynet_floor}  # `--only`
 
@@ -482,6 +498,8 @@ def main() -> None:
         "through": {"commit": commit(), "settings": through(params, settings)},
         "replay_start": {"commit": commit(), "settings": replay_start(params, settings)},
         "launch_share": {"commit": commit(), "settings": launch_share(params, settings)},
+        "wall_spin": {"commit": commit(), "settings": wall_spin(params, settings)},
+        "wall_iterations": {"commit": commit(), "settings": wall_iterations(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

@@ -79,6 +79,14 @@ THROUGH = "state"
 # experiments/choices.json, "replay_start").
 REPLAY_STARTS = ("decelerated", "mean")
 REPLAY_START = "decelerated"
+# The spin about the vertical of a sphere that, back along its velocity, left a wall more than BOUNCE_FRAMES
+# frames before t+q (and after its launch): the wall's friction spins it about the vertical, which no frame
+# shows and spinning friction barely slows, and it turns the sphere's next bounce. "replay": the bounce played
+# in PyBullet from the velocity before it that restitution says, on to t+q (`Deanimator.wall_spins`); "none":
+# no spin about the vertical (the val numbers: experiments/choices.json, "wall_spin").
+WALL_SPINS = ("replay", "none")
+WALL_SPIN = "replay"
+WALL_ITERATIONS = 2
 
 
 @dataclass
@@ -187,7 +195,7 @@ def estimator_parts(estimator: str, evaluate: dict) -> dict:
 def check_choices() -> None:
     """ValueError naming a module choice of `Deanimator.motion` set (by a sweep) to none of its choices."""
     for name, value, choices in (("SPIN_BRAKING", SPIN_BRAKING, BRAKINGS), ("THROUGH", THROUGH, THROUGHS),
-                                 ("REPLAY_START", REPLAY_START, REPLAY_STARTS)):
+                                 ("REPLAY_START", REPLAY_START, REPLAY_STARTS), ("WALL_SPIN", WALL_SPIN, WALL_SPINS)):
         if value not in choices:
             raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
 
@@ -324,11 +332,70 @@ class Deanimator:
                 taken = {"state": landed, "agreed": agreed, "spin": np.zeros_like(landed)}[THROUGH]
                 velocities = np.where(taken[:, None], v, velocities)
                 spins[landed] = s[landed]
+        bounced = np.zeros(len(balls), bool)
         if BOUNCE_FRAMES:
             v, s, bounced = self.fit_bounces(centres[-3:], balls, velocities, ~collided, last, sliding, braking)
             velocities = np.where(bounced[:, None], v, velocities)
             spins[bounced] = s[bounced]
+        if WALL_SPIN == "replay":
+            z, off = self.wall_spins(centres[-1], balls, velocities, ~collided & ~bounced, last, sliding, braking)
+            spins[off, 2] = z[off]
         return velocities, spins
+
+    def wall_spins(self, centre: np.ndarray, balls, velocities: np.ndarray, which: np.ndarray, elapsed: float,
+                   sliding: float, braking: np.ndarray):
+        """For spheres `which` (centres at t+q (N, 2), velocities (N, 3)) that, back along their velocities, left
+        a wall more than BOUNCE_FRAMES frames before t+q and after their launch (`elapsed` seconds before it): the
+        spin about the vertical that the bounce leaves them at t+q. Each is played in PyBullet (`World(apart=True)`)
+        from m frames back, m the bounce's frame count + 1, with the velocity before the bounce of a sphere rolling
+        again after it (its normal speed (5 e - 2) / 7 of the one before) and the launch spin, on to t+q. Returns
+        the spins (N,) and which spheres were played."""
+        cam, fps, w = self.camera, self.fps, self.world
+        radii = np.array([b.radius for b in balls])
+        half, e = float(w["box_size"]) / 2, float(w["restitution"])
+        at = cam.sphere_centre(centre, radii)
+        out, played = np.zeros(len(balls)), np.zeros(len(balls), bool)
+        if not np.isfinite(elapsed):  # the launch unknown: every path back meets a wall
+            return out, played
+        starts = []  # (sphere, frames back, position, velocity)
+        for i in np.flatnonzero(which):
+            left = [((half - radii[i] - sign * at[i, axis]) / (-sign * velocities[i, axis]) * fps, axis, sign)
+                    for axis in (0, 1) for sign in (-1.0, 1.0) if sign * velocities[i, axis] < 0]
+            if not left:
+                continue
+            tau, axis, sign = min(left)
+            if tau <= BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
+                continue
+            before = velocities[i].copy()
+            before[axis] *= -7 / (5 * e - 2)
+            contact = at[i] - velocities[i] * tau / fps
+            contact[axis] = sign * (half - radii[i])
+            starts.append((i, int(np.ceil(tau)) + 1, tau, contact, before))
+        if not starts:
+            return out, played
+        idx = np.array([i for i, _, _, _, _ in starts])
+        frames = np.array([m for _, m, _, _, _ in starts])
+        back = (frames - np.array([tau for _, _, tau, _, _ in starts])) / fps  # seconds from the start to the bounce
+        contact = np.array([c for _, _, _, c, _ in starts])
+        before = np.array([v for _, _, _, _, v in starts])
+        before[:, 2] = 0.0
+        seen = velocities[idx, :2]
+        with World(w, cam, [balls[i] for i in idx], fps, 0, apart=True) as sim:
+            for it in range(WALL_ITERATIONS + 1):
+                pos = contact - before * back[:, None]
+                pos[:, 2] = radii[idx]
+                sim.reset(pos, before, launch_spin(before, radii[idx], elapsed - frames / fps, sliding, braking[idx]))
+                end = np.zeros((len(idx), 13))
+                for k in range(1, frames.max() + 1):
+                    sim.step_frame()
+                    end[frames == k] = sim.state()[frames == k]
+                # the wall's friction and the slide back into rolling slow the sphere: scale the velocity before
+                # the bounce, per axis, by how far the one played falls short of the one seen
+                ratio = np.where(np.abs(end[:, 7:9]) > 1e-6, seen / np.where(np.abs(end[:, 7:9]) > 1e-6, end[:, 7:9], 1.0), 1.0)
+                before[:, :2] *= np.clip(ratio, 0.5, 2.0)
+        out[idx] = end[:, 12]
+        played[idx] = True
+        return out, played
 
     def fit_bounces(self, centres: np.ndarray, balls, velocities: np.ndarray, which: np.ndarray, elapsed: float,
                     sliding: float, braking: np.ndarray):

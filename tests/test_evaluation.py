@@ -331,6 +331,49 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
         assert spin_error("ours") > size, truth[10:13]
 
 
+@pytest.mark.parametrize("speed, angle, since", [(1.5, 45, 6), (1.0, 30, 10), (2.0, 60, 6)])
+def test_ours_reads_the_spin_about_the_vertical_that_an_earlier_wall_left(tmp_path, monkeypatch, speed, angle, since):
+    """A sphere rolling into a wall at `angle` to it bounced `since` frames before t+q (more than BOUNCE_FRAMES, so
+    no fit lands on the bounce): the wall's friction spun it about the vertical, by more than 0.3 x its rolling
+    spin, which no frame shows. Ours (`wall_spins`) plays the bounce from the velocity before it that restitution
+    says, rescaled until the velocity it leaves is the one seen: within 5% of PyBullet's spin (0.7-2.6% measured);
+    not rescaled (WALL_ITERATIONS 0) it is 24-37% off, and without it (WALL_SPIN "none") the spin is zero."""
+    params = composed()
+    w = params["world"]
+    r, half = float(w["radii"][1]), float(w["box_size"]) / 2
+    ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=r, mass=float(w["masses"][1]),
+                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
+                spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
+    cam = Camera.from_params(params["camera"], w)
+    v = speed * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle)), 0.0])
+    with World(w, cam, [ball], 30, 0) as world:
+        world.reset([[half - 0.35, -0.3, r]], [v], rolling_spin(v[None], r))
+        states = [world.state()[0]]
+        for _ in range(30):
+            world.step_frame()
+            states.append(world.state()[0])
+    states = np.stack(states)
+    bounce = int(np.argmax(np.diff(states[:, 7]) < -0.3 * speed))  # the frame before the one it bounced in
+    q = 3
+    t = bounce + since - q
+    truth = states[t + q]
+    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
+    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+
+    def spin_about_vertical():
+        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
+        return d.motion(circles, [ball], truth[None, 7:10].copy(), 40)[1][0, 2]
+
+    z = truth[12]
+    assert abs(z) > 0.3 * np.abs(rolling_spin(truth[None, 7:10], r)).max()
+    assert abs(spin_about_vertical() - z) < 0.05 * abs(z), (spin_about_vertical(), z)
+    monkeypatch.setattr("pipeline.deanimate.WALL_ITERATIONS", 0)
+    assert abs(spin_about_vertical() - z) > 0.2 * abs(z)
+    monkeypatch.setattr("pipeline.deanimate.WALL_SPIN", "none")
+    assert spin_about_vertical() == 0.0
+
+
 @pytest.mark.parametrize("friction", [0, 1])
 def test_launch_deceleration_is_pybullets_sliding_sphere(friction):
     """A sphere launched without spin slides, then rolls: the second difference of its last three centres that
