@@ -46,12 +46,13 @@ def main(args: argparse.Namespace) -> None:
     runs = [simulate(params, "mass", "val", i) for i in range(args.sims)]
     camera = Camera.from_json(runs[0][0]["camera"])
     fps = int(runs[0][0]["fps"])
-    windows = [[frames[t + 1 + i] for i in range(q)] for _, _, frames, _ in runs for t in range(0, 36, 6)]
+    # each window with its first frame's index since the launch, as the evaluate stage times them (`first`)
+    windows = [([frames[t + 1 + i] for i in range(q)], t + 1) for _, _, frames, _ in runs for t in range(0, 36, 6)]
     times = {}
     for est in ESTIMATORS:
         d = Deanimator(cnn, meta, params, camera, fps, args.flow, est, spynet)
-        d.predict(windows[0], future)  # warm-up
-        preds = [d.predict(w, future) for w in windows]
+        d.predict(windows[0][0], future, first=windows[0][1])  # warm-up
+        preds = [d.predict(w, future, first=first) for w, first in windows]
         parts = [p.timings for p in preds]
         times[est] = {k: 1e3 * float(np.median([p[k] for p in parts])) for k in parts[0]}
         times[est]["total"] = 1e3 * float(np.median([p.elapsed for p in preds]))  # wall: ours overlaps flow and detection

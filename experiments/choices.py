@@ -339,7 +339,7 @@ def _steps(m: dict) -> dict:
 
 
 def _spin_and_steps(m: dict) -> dict:
-    return {"spin_error": m["spin_error"]["mean"], **_steps(m)}
+    return {"spin_error": m["spin_error"]["mean"], "spin_error_vertical": m["spin_error_vertical"]["mean"], **_steps(m)}
 
 
 def sliding_band(params: dict, settings, bands=(1.0, 1.25, 1.5, 2.0)) -> dict:

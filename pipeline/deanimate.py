@@ -86,7 +86,7 @@ REPLAY_START = "decelerated"
 # no spin about the vertical (the val numbers: experiments/choices.json, "wall_spin").
 WALL_SPINS = ("replay", "none")
 WALL_SPIN = "replay"
-WALL_ITERATIONS = 2
+WALL_ITERATIONS = 1
 
 
 @dataclass

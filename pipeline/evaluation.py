@@ -117,7 +117,8 @@ class Score:
         self.tally, self.errors = DetectionTally(), StepErrors(future)
         self.refs = {name: StepErrors(future) for name in REFERENCES}
         self.label_hits, self.cnn_hits, self.recon = [], [], []
-        self.spin_errors, self.slip_hits = [], []  # per matched sphere at t+q: |omega_xy error| (rad/s); slipping right
+        # per matched sphere at t+q: |omega_xy error|, |omega_z error| (rad/s); slipping or rolling right
+        self.spin_errors, self.vertical_errors, self.slip_hits = [], [], []
 
     def merge(self, other: "Score") -> None:
         self.tally.tp += other.tally.tp
@@ -131,6 +132,7 @@ class Score:
         self.cnn_hits += other.cnn_hits
         self.recon += other.recon
         self.spin_errors += other.spin_errors
+        self.vertical_errors += other.vertical_errors
         self.slip_hits += other.slip_hits
 
     def terms(self) -> dict[str, list[float]]:
@@ -152,9 +154,11 @@ class Score:
             "label_accuracy": float(np.mean(self.label_hits)) if self.label_hits else 0.0,
             "label_accuracy_cnn": float(np.mean(self.cnn_hits)) if self.cnn_hits else 0.0,  # the CNN alone
             "recon_mse": float(np.mean(self.recon)),
-            # the spin at t+q: horizontal angular velocity error (rad/s); whether it slips (contact point faster
-            # than SLIP_SPEED) or rolls, against the truth
+            # the spin at t+q: horizontal angular velocity error (rad/s), the vertical one's (which no frame shows:
+            # a wall's or a sphere's friction leaves it, and it turns the next bounce); whether it slips (contact
+            # point faster than SLIP_SPEED) or rolls, against the truth
             "spin_error": spread(self.spin_errors) if self.spin_errors else None,
+            "spin_error_vertical": spread(self.vertical_errors) if self.vertical_errors else None,
             "slip_accuracy": float(np.mean(self.slip_hits)) if self.slip_hits else 0.0,
             **self.errors.summary(REPORT_STEPS),
             "windows": len(self.recon),
@@ -288,6 +292,7 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
             score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
             spin, spin_true = pred.states[0, k, 10:12], true[g, 10:12]
             score.spin_errors += np.linalg.norm(spin - spin_true, axis=1).tolist()
+            score.vertical_errors += np.abs(pred.states[0, k, 12] - true[g, 12]).tolist()
             slips = contact_speed(pred.states[0, k], radii[g]) > SLIP_SPEED
             score.slip_hits += (slips == tags["slipping"][g]).tolist()  # the truth: `conditions`' tag at t+q
             for ref, axes in TRUE_SPINS.items():  # scored as the estimator is, on its matched spheres

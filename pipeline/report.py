@@ -273,7 +273,9 @@ def spin_table(params: dict, res, published: dict) -> list[str]:
                 ms = [res.eval(s, flow, estimator=e, split=split) or {} for split in SCORED_SPLITS]
                 if all(m.get("spin_error") for m in ms):
                     rows.append([s, flow, e, *(cell for m in ms for cell in (
-                        fmt(m["spin_error"]["mean"], 2), fmt(m["spin_error"]["median"], 2), fmt(m["slip_accuracy"], 3)))])
+                        fmt(m["spin_error"]["mean"], 2), fmt(m["spin_error"]["median"], 2),
+                        fmt(m["spin_error_vertical"]["mean"], 2) if m.get("spin_error_vertical") else "—",
+                        fmt(m["slip_accuracy"], 3)))])
     if not rows:
         return []
     return ["## The spin at t+q", "",
@@ -281,9 +283,12 @@ def spin_table(params: dict, res, published: dict) -> list[str]:
             "how often it says rightly whether the sphere slips (contact point faster than 0.05 m/s) or rolls. The "
             "thesis's estimator puts the rolling spin on every sphere; ours (`evaluate.spin: launch`, "
             "pipeline/deanimate.py) the spin of sliding since the launch and, through a collision in the buffer's "
-            "last frame, the state a frame of PyBullet carries.", "",
+            "last frame, the state a frame of PyBullet carries, and the spin about the vertical that a wall left "
+            "(`WALL_SPIN`; the thesis's puts none). The vertical spin error is its own column: no frame shows that "
+            "spin, and it turns the sphere's next bounce.", "",
             table(["setting", "flow", "estimator", *(f"{what} {split}" for split in SCORED_SPLITS
-                                                   for what in ("spin error mean", "median", "slip right"))], rows), ""]
+                                                   for what in ("spin error mean", "median", "vertical spin error mean",
+                                                                "slip right"))], rows), ""]
 
 
 def yaml_value(v) -> str:
@@ -522,7 +527,7 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
              ("through", f"`THROUGH` {THROUGH} (pipeline/deanimate.py", "", (P1, P20)),
              ("replay_start", f"`REPLAY_START` {REPLAY_START} (pipeline/deanimate.py", "", (P1, P20)),
              ("wall_spin", f"`WALL_SPIN` {WALL_SPIN} (pipeline/deanimate.py", "",
-              (("spin_error", "spin error at t+q (rad/s)", 3), P1, P20)),
+              (("spin_error_vertical", "vertical spin error at t+q (rad/s)", 3), P1, P20)),
              ("wall_iterations", f"`WALL_ITERATIONS` {WALL_ITERATIONS} (pipeline/deanimate.py", "iterations",
               (P1, P20)),
              ("launch_share", f"`LAUNCH_SHARE` {LAUNCH_SHARE} (pipeline/evidence.py", "share",

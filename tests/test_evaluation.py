@@ -336,8 +336,8 @@ def test_ours_reads_the_spin_about_the_vertical_that_an_earlier_wall_left(tmp_pa
     """A sphere rolling into a wall at `angle` to it bounced `since` frames before t+q (more than BOUNCE_FRAMES, so
     no fit lands on the bounce): the wall's friction spun it about the vertical, by more than 0.3 x its rolling
     spin, which no frame shows. Ours (`wall_spins`) plays the bounce from the velocity before it that restitution
-    says, rescaled until the velocity it leaves is the one seen: within 5% of PyBullet's spin (0.7-2.6% measured);
-    not rescaled (WALL_ITERATIONS 0) it is 24-37% off, and without it (WALL_SPIN "none") the spin is zero."""
+    says, rescaled (WALL_ITERATIONS, 1) to the velocity seen: within 5% of PyBullet's spin (0.8-3.4% measured);
+    not rescaled (0) it is 24-37% off, and without it (WALL_SPIN "none") the spin is zero."""
     params = composed()
     w = params["world"]
     r, half = float(w["radii"][1]), float(w["box_size"]) / 2
