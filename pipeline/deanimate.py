@@ -342,6 +342,21 @@ class Deanimator:
             spins[off, 2] = z[off]
         return velocities, spins
 
+    def last_wall(self, at: np.ndarray, velocity: np.ndarray, radius: float):
+        """Where a sphere at `at` (3,) m, of `radius`, moving at `velocity` (3,) m/s, left a wall, back along its
+        velocity: (frames before now, at least 0; the wall's axis; its side; the centre there), or None for a
+        sphere that moves towards no wall."""
+        half, fps = float(self.world["box_size"]) / 2, self.fps
+        left = [((half - radius - sign * at[axis]) / (-sign * velocity[axis]) * fps, axis, sign)
+                for axis in (0, 1) for sign in (-1.0, 1.0) if sign * velocity[axis] < 0]
+        if not left:
+            return None
+        tau, axis, sign = min(left)
+        tau = max(tau, 0.0)
+        contact = at - velocity * tau / fps
+        contact[axis] = sign * (half - radius)
+        return tau, axis, sign, contact
+
     def wall_spins(self, centre: np.ndarray, balls, velocities: np.ndarray, which: np.ndarray, elapsed: float,
                    sliding: float, braking: np.ndarray):
         """For spheres `which` (centres at t+q (N, 2), velocities (N, 3)) that, back along their velocities, left
@@ -352,24 +367,21 @@ class Deanimator:
         the spins (N,) and which spheres were played."""
         cam, fps, w = self.camera, self.fps, self.world
         radii = np.array([b.radius for b in balls])
-        half, e = float(w["box_size"]) / 2, float(w["restitution"])
+        e = float(w["restitution"])
         at = cam.sphere_centre(centre, radii)
         out, played = np.zeros(len(balls)), np.zeros(len(balls), bool)
         if not np.isfinite(elapsed):  # the launch unknown: every path back meets a wall
             return out, played
-        starts = []  # (sphere, frames back, position, velocity)
+        starts = []  # (sphere, frames back, frames from the bounce, the centre there, velocity before it)
         for i in np.flatnonzero(which):
-            left = [((half - radii[i] - sign * at[i, axis]) / (-sign * velocities[i, axis]) * fps, axis, sign)
-                    for axis in (0, 1) for sign in (-1.0, 1.0) if sign * velocities[i, axis] < 0]
-            if not left:
+            wall = self.last_wall(at[i], velocities[i], radii[i])
+            if wall is None:
                 continue
-            tau, axis, sign = min(left)
+            tau, axis, _, contact = wall
             if tau <= BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
                 continue
             before = velocities[i].copy()
             before[axis] *= -7 / (5 * e - 2)
-            contact = at[i] - velocities[i] * tau / fps
-            contact[axis] = sign * (half - radii[i])
             starts.append((i, int(np.ceil(tau)) + 1, tau, contact, before))
         if not starts:
             return out, played
@@ -414,17 +426,15 @@ class Deanimator:
         every centre. Returns the velocities and spins (N, 3) at the last frame and which spheres bounced."""
         cam, fps, w = self.camera, self.fps, self.world
         radii = np.array([b.radius for b in balls])
-        half, e = float(w["box_size"]) / 2, float(w["restitution"])
+        e = float(w["restitution"])
         out_v, out_s, ok = velocities.copy(), np.zeros((len(balls), 3)), np.zeros(len(balls), bool)
         at = cam.sphere_centre(centres[-1], radii)
         fits = []  # (sphere, frames back, wall axis, start guesses: position and velocity (4,))
         for i in np.flatnonzero(which):
-            left = [((half - radii[i] - sign * at[i, axis]) / (-sign * velocities[i, axis]) * fps, axis, sign)
-                    for axis in (0, 1) for sign in (-1.0, 1.0) if sign * velocities[i, axis] < 0]
-            if not left:
+            wall = self.last_wall(at[i], velocities[i], radii[i])
+            if wall is None:
                 continue
-            tau, axis, sign = min(left)
-            tau = max(tau, 0.0)
+            tau, axis, _, contact = wall
             if tau > BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
                 continue
             m = max(int(np.ceil(tau)) + 1, 3)
@@ -432,8 +442,6 @@ class Deanimator:
             for factor in (1 / e, 7 / (5 * e - 2)):  # the normal speed after the bounce, or once rolling again
                 before = velocities[i].copy()
                 before[axis] *= -factor
-                contact = at[i] - velocities[i] * tau / fps
-                contact[axis] = sign * (half - radii[i])
                 guesses.append(np.r_[(contact - before * (m - tau) / fps)[:2], before[:2]])
             fits.append((i, m, axis, guesses))
         if not fits:
