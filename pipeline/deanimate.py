@@ -80,8 +80,9 @@ THROUGH = "state"
 REPLAY_STARTS = ("decelerated", "mean")
 REPLAY_START = "decelerated"
 # The spin about the vertical of a sphere that, back along its velocity, left a wall more than BOUNCE_FRAMES
-# frames before t+q (and after its launch): the wall's friction spins it about the vertical, which no frame
-# shows and spinning friction barely slows, and it turns the sphere's next bounce. "replay": the bounce played
+# frames before t+q (and after its launch): the wall's friction spins it about the vertical, up to its rolling
+# spin (~14 rad/s at 1 m/s), which no frame shows and spinning friction slows by only ~0.17 rad/s a frame
+# (2.5 mu_s g / r^2 at r 0.07 m, 30 fps), and it turns the sphere's next bounce. "replay": the bounce played
 # in PyBullet from the velocity before it that restitution says, on to t+q (`Deanimator.wall_spins`); "none":
 # no spin about the vertical (the val numbers: experiments/choices.json, "wall_spin").
 WALL_SPINS = ("replay", "none")
@@ -344,8 +345,8 @@ class Deanimator:
 
     def last_wall(self, at: np.ndarray, velocity: np.ndarray, radius: float):
         """Where a sphere at `at` (3,) m, of `radius`, moving at `velocity` (3,) m/s, left a wall, back along its
-        velocity: (frames before now, at least 0; the wall's axis; its side; the centre there), or None for a
-        sphere that moves towards no wall."""
+        velocity: (frames before now, at least 0; the wall's axis; the centre there), or None for a sphere that
+        moves towards no wall."""
         half, fps = float(self.world["box_size"]) / 2, self.fps
         left = [((half - radius - sign * at[axis]) / (-sign * velocity[axis]) * fps, axis, sign)
                 for axis in (0, 1) for sign in (-1.0, 1.0) if sign * velocity[axis] < 0]
@@ -355,7 +356,7 @@ class Deanimator:
         tau = max(tau, 0.0)
         contact = at - velocity * tau / fps
         contact[axis] = sign * (half - radius)
-        return tau, axis, sign, contact
+        return tau, axis, contact
 
     def wall_spins(self, centre: np.ndarray, balls, velocities: np.ndarray, which: np.ndarray, elapsed: float,
                    sliding: float, braking: np.ndarray):
@@ -363,8 +364,9 @@ class Deanimator:
         a wall more than BOUNCE_FRAMES frames before t+q and after their launch (`elapsed` seconds before it): the
         spin about the vertical that the bounce leaves them at t+q. Each is played in PyBullet (`World(apart=True)`)
         from m frames back, m the bounce's frame count + 1, with the velocity before the bounce of a sphere rolling
-        again after it (its normal speed (5 e - 2) / 7 of the one before) and the launch spin, on to t+q. Returns
-        the spins (N,) and which spheres were played."""
+        again after it (its normal speed (5 e - 2) / 7 of the one before) and the launch spin, on to t+q; then
+        WALL_ITERATIONS times again, that velocity rescaled per axis by how far the one played at t+q falls
+        short of the one seen. Returns the spins (N,) and which spheres were played."""
         cam, fps, w = self.camera, self.fps, self.world
         radii = np.array([b.radius for b in balls])
         e = float(w["restitution"])
@@ -377,7 +379,7 @@ class Deanimator:
             wall = self.last_wall(at[i], velocities[i], radii[i])
             if wall is None:
                 continue
-            tau, axis, _, contact = wall
+            tau, axis, contact = wall
             if tau <= BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
                 continue
             before = velocities[i].copy()
@@ -400,11 +402,15 @@ class Deanimator:
                 end = np.zeros((len(idx), 13))
                 for k in range(1, frames.max() + 1):
                     sim.step_frame()
-                    end[frames == k] = sim.state()[frames == k]
-                # the wall's friction and the slide back into rolling slow the sphere: scale the velocity before
-                # the bounce, per axis, by how far the one played falls short of the one seen
-                ratio = np.where(np.abs(end[:, 7:9]) > 1e-6, seen / np.where(np.abs(end[:, 7:9]) > 1e-6, end[:, 7:9], 1.0), 1.0)
-                before[:, :2] *= np.clip(ratio, 0.5, 2.0)
+                    if (frames == k).any():
+                        end[frames == k] = sim.state()[frames == k]
+                if it < WALL_ITERATIONS:
+                    # the wall's friction and the slide back into rolling slow the sphere: scale the velocity
+                    # before the bounce, per axis, by how far the one played falls short of the one seen
+                    played_v = end[:, 7:9]
+                    moving = np.abs(played_v) > 1e-6
+                    ratio = np.where(moving, seen / np.where(moving, played_v, 1.0), 1.0)
+                    before[:, :2] *= np.clip(ratio, 0.5, 2.0)
         out[idx] = end[:, 12]
         played[idx] = True
         return out, played
@@ -434,7 +440,7 @@ class Deanimator:
             wall = self.last_wall(at[i], velocities[i], radii[i])
             if wall is None:
                 continue
-            tau, axis, _, contact = wall
+            tau, axis, contact = wall
             if tau > BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
                 continue
             m = max(int(np.ceil(tau)) + 1, 3)

@@ -130,17 +130,24 @@ def _checker_floor(client: int, extent: float) -> None:
     p.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=client)
 
 
-_IDLE_CLIENTS: list[int] = []  # DIRECT clients of closed worlds, emptied by resetSimulation, for reuse
+_IDLE_CLIENTS: dict[bool, list[int]] = {True: [], False: []}  # closed worlds' DIRECT clients, by rendered or not
 
 
-def _client() -> int:
-    """A fresh DIRECT physics client: connecting costs ~14 ms, resetting a closed world's ~1 ms."""
-    while _IDLE_CLIENTS:
-        c = _IDLE_CLIENTS.pop()
+def _client(rendered: bool) -> int:
+    """A DIRECT physics client: connecting costs ~25 ms, resetting a closed world's ~2 ms. One that is never
+    rendered has no renderer plugin: with it, every body costs ~0.5 ms (the plugin builds a visual mesh from
+    its collision shape, a convex hull) against ~0.16 ms; the dynamics are the same bits."""
+    idle = _IDLE_CLIENTS[rendered]
+    while idle:
+        c = idle.pop()
         if p.isConnected(c):
             p.resetSimulation(physicsClientId=c)
             return c
-    return p.connect(p.DIRECT)
+    c = p.connect(p.DIRECT)
+    plugin = -1 if rendered else p.loadPlugin("tinyRendererPlugin", physicsClientId=c)  # built in: its id
+    if plugin >= 0:
+        p.unloadPlugin(plugin, physicsClientId=c)
+    return c
 
 
 class World:
@@ -155,7 +162,7 @@ class World:
         self.fps = int(fps)
         self.substeps = int(world["physics_hz"]) // self.fps
         self.rendered = bool(sphere_segments)
-        self.client = _client()
+        self.client = _client(self.rendered)
         c = self.client
         p.setGravity(0, 0, -float(world["gravity"]), physicsClientId=c)
         p.setTimeStep(1.0 / float(world["physics_hz"]), physicsClientId=c)
@@ -256,7 +263,7 @@ class World:
 
     def close(self) -> None:
         if self.client is not None:
-            _IDLE_CLIENTS.append(self.client)
+            _IDLE_CLIENTS[self.rendered].append(self.client)
             self.client = None
 
     def __enter__(self) -> "World":

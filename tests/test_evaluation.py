@@ -49,6 +49,25 @@ def test_rollout_from_the_true_state_reproduces_the_trajectory(sims):
     assert np.median(errors[:, -1]) < 1e-6  # most rollouts are exact; contacts that persist drift slightly
 
 
+def test_a_world_only_simulated_moves_its_spheres_by_the_same_bits_as_a_rendered_one(sims):
+    """Simulate-only worlds run on clients without PyBullet's renderer plugin (cheaper bodies); the generator's
+    worlds keep it. Both must move the spheres alike, bit for bit, through rolls, slides and collisions."""
+    params, runs = sims
+    for info, states, _, _ in runs:
+        cam = Camera.from_json(info["camera"])
+        balls = [Ball.from_json(info[str(i)]) for i in range(info["num_balls"])]
+        rolled = {}
+        for segments in (32, 0, 32, 0):  # each kind twice: reused clients too
+            with World(params["world"], cam, balls, info["fps"], segments) as world:
+                s = states[:, 1]
+                world.reset(s[:, 0:3], s[:, 7:10], s[:, 10:13], s[:, 3:7])
+                for _ in range(40):
+                    world.step_frame()
+                end = world.state()
+            assert np.array_equal(rolled.setdefault(segments, end), end)
+        assert np.array_equal(rolled[0], rolled[32])
+
+
 def test_conditions_tell_the_slide_from_the_roll_and_find_the_collisions(sims):
     """Spheres start without spin: at the first window a fast one still slides, by the last it rolls unless it has
     just collided; a wall's bounce (the velocity reversed in one frame) is a collision where it happens."""
