@@ -403,6 +403,16 @@ def wall_spin(params: dict, settings) -> dict:
     return module_constant(params, settings, "pipeline.deanimate", "WALL_SPIN", WALL_SPINS, _spin_and_steps)
 
 
+def wall_or_collision(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.WALL_OR_COLLISION` (a collision in the buffer that the one-frame replay
+    does not carry: also fitted as a bounce off a wall, the fit that lands nearer taken, or as a collision alone):
+    the spin error at t+q and the position errors, each setting."""
+    from pipeline.deanimate import WALL_OR_COLLISIONS
+
+    return module_constant(params, settings, "pipeline.deanimate", "WALL_OR_COLLISION", WALL_OR_COLLISIONS,
+                           _spin_and_steps)
+
+
 def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
     """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
     not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
@@ -442,7 +452,7 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "accel_sd": accel_sd, "bounce_frames": bounce_frames, "bounce_iterations": bounce_iterations,
         "spin_braking": spin_braking, "through": through,
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
-        "wall_iterations": wall_iterations,
+        "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision,
         "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
         "spynet_floor": spynet_floor}  # `--only`
 
@@ -500,6 +510,7 @@ def main() -> None:
         "launch_share": {"commit": commit(), "settings": launch_share(params, settings)},
         "wall_spin": {"commit": commit(), "settings": wall_spin(params, settings)},
         "wall_iterations": {"commit": commit(), "settings": wall_iterations(params, settings)},
+        "wall_or_collision": {"commit": commit(), "settings": wall_or_collision(params, settings)},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

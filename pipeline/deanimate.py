@@ -79,6 +79,12 @@ THROUGH = "state"
 # experiments/choices.json, "replay_start").
 REPLAY_STARTS = ("decelerated", "mean")
 REPLAY_START = "decelerated"
+# A sphere whose buffer shows a collision that the one-frame replay does not carry may have left a wall instead (a
+# hop off it that lands in the buffer decelerates it beyond sliding friction): "nearer", `fit_bounces` fits that
+# bounce too, and its state is taken where it lands on every centre, nearer the last two than `fit_through`'s;
+# "collision", `fit_through`'s alone (the val numbers: experiments/choices.json, "wall_or_collision").
+WALL_OR_COLLISIONS = ("nearer", "collision")
+WALL_OR_COLLISION = "nearer"
 # The spin about the vertical of a sphere that, back along its velocity, left a wall more than BOUNCE_FRAMES
 # frames before t+q (and after its launch): the wall's friction spins it about the vertical, up to its rolling
 # spin (~14 rad/s at 1 m/s), which no frame shows and spinning friction slows by only ~0.17 rad/s a frame
@@ -196,7 +202,8 @@ def estimator_parts(estimator: str, evaluate: dict) -> dict:
 def check_choices() -> None:
     """ValueError naming a module choice of `Deanimator.motion` set (by a sweep) to none of its choices."""
     for name, value, choices in (("SPIN_BRAKING", SPIN_BRAKING, BRAKINGS), ("THROUGH", THROUGH, THROUGHS),
-                                 ("REPLAY_START", REPLAY_START, REPLAY_STARTS), ("WALL_SPIN", WALL_SPIN, WALL_SPINS)):
+                                 ("REPLAY_START", REPLAY_START, REPLAY_STARTS), ("WALL_SPIN", WALL_SPIN, WALL_SPINS),
+                                 ("WALL_OR_COLLISION", WALL_OR_COLLISION, WALL_OR_COLLISIONS)):
         if value not in choices:
             raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
 
@@ -290,9 +297,10 @@ class Deanimator:
         frame (the second difference beyond what friction makes, `Replay.collision`; the replayed centre within
         REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries
         through it, with the labels' masses (a wall reverses the velocity, not the spin); for one whose collision
-        came a frame earlier, the state that `fit_through` finds; for one leaving a wall it hit before the
-        buffer, the spin (and where it lands on the buffer, the velocity) that `fit_bounces` finds. The val
-        numbers of each (`spin`, `bounce_frames`, `bounce_iterations`) are in experiments/choices.json.
+        came a frame earlier, the state that `fit_through` finds (or `fit_bounces`' where it lands nearer,
+        WALL_OR_COLLISION); for one leaving a wall it hit before the buffer, the spin (and where it lands on the
+        buffer, the velocity) that `fit_bounces` finds. The val numbers of each (`spin`, `bounce_frames`,
+        `bounce_iterations`, `wall_or_collision`) are in experiments/choices.json.
         posterior (N, labels): the labels' (SPIN_BRAKING "posterior": the launch spin's braking by rolling
         friction is its expectation under it, so an uncertain label brakes a spin by less than the whole of
         either friction); None: the balls' own frictions."""
@@ -313,6 +321,8 @@ class Deanimator:
         seen_rolling = self.replay.rolling(size, self.replay.rolling_decelerations(circles[-1, :, 2]))
         spins[seen_rolling] = rolling_spin(velocities, radii)[seen_rolling]
         collided = size > self.replay.collision
+        carried = np.zeros(len(balls), bool)
+        through = np.full(len(balls), np.inf)  # fit_through's L1 residual at the last two centres
         if collided.any():
             cam, before = self.camera, centres[-2]
             v = cam.velocity_to_world(before, before - centres[-3], radii, self.fps)  # at t+q-1.5
@@ -328,14 +338,17 @@ class Deanimator:
             spins[carried] = states[1, carried, 10:13]
             earlier = collided & ~carried  # a collision between t+q-2 and t+q-1 (or one the replay missed)
             if earlier.any() and THROUGH != "none":
-                v, s, landed, agreed = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps, sliding,
-                                                        braking)
+                v, s, landed, agreed, through = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps,
+                                                                 sliding, braking)
                 taken = {"state": landed, "agreed": agreed, "spin": np.zeros_like(landed)}[THROUGH]
                 velocities = np.where(taken[:, None], v, velocities)
                 spins[landed] = s[landed]
         bounced = np.zeros(len(balls), bool)
         if BOUNCE_FRAMES:
-            v, s, bounced = self.fit_bounces(centres[-3:], balls, velocities, ~collided, last, sliding, braking)
+            refit = ~carried if WALL_OR_COLLISION == "nearer" else ~collided
+            v, s, bounced, on_centres, residual = self.fit_bounces(centres[-3:], balls, velocities, refit, last,
+                                                                   sliding, braking)
+            bounced &= ~collided | (on_centres & (residual < through))
             velocities = np.where(bounced[:, None], v, velocities)
             spins[bounced] = s[bounced]
         if WALL_SPIN == "replay":
@@ -417,11 +430,11 @@ class Deanimator:
 
     def fit_bounces(self, centres: np.ndarray, balls, velocities: np.ndarray, which: np.ndarray, elapsed: float,
                     sliding: float, braking: np.ndarray):
-        """For spheres `which` whose last three centres (3, N, 2) show them leaving a wall that, back along their
-        velocities (N, 3), they left within BOUNCE_FRAMES frames of the last (and after the launch, `elapsed`
-        seconds before it), with no collision in those frames: a wall reverses the velocity but not the spin, so
-        they may still slide, or hop, which a top view does not show. Their state m frames back (m the bounce's
-        frame count + 1, at least 3: position, velocity, the launch spin) is fitted so that, played through the
+        """For spheres `which` whose last three centres (3, N, 2) may show them leaving a wall that, back along
+        their velocities (N, 3), they left within BOUNCE_FRAMES frames of the last (and after the launch, `elapsed`
+        seconds before it): a wall reverses the velocity but not the spin, so they may still slide, or hop, which
+        a top view does not show. Their state m frames back (m the bounce's frame count + 1, at least 3:
+        position, velocity, the launch spin) is fitted so that, played through the
         bounce in PyBullet, it lands on the three centres: Gauss-Newton on forward differences, from the better
         of the two velocities before the bounce that restitution says (the normal speed seen is e, or once the
         sphere rolls again (5 e - 2) / 7, of the one before), each step kept only where it lands nearer, every
@@ -429,11 +442,13 @@ class Deanimator:
         in a physics step the contact falls, its spin much less (starts 2 mm apart in a test: velocities after
         it up to 35% apart, spins 3%): the fit's spin
         is taken wherever it bounces off that wall, its velocity only where it lands within REPLAY_AGREEMENT of
-        every centre. Returns the velocities and spins (N, 3) at the last frame and which spheres bounced."""
+        every centre. Returns the velocities and spins (N, 3) at the last frame, which spheres bounced, which of
+        them landed and their L1 residuals (pixels, inf where none bounced) at the last two centres."""
         cam, fps, w = self.camera, self.fps, self.world
         radii = np.array([b.radius for b in balls])
         e = float(w["restitution"])
         out_v, out_s, ok = velocities.copy(), np.zeros((len(balls), 3)), np.zeros(len(balls), bool)
+        landed, residual = np.zeros(len(balls), bool), np.full(len(balls), np.inf)
         at = cam.sphere_centre(centres[-1], radii)
         fits = []  # (sphere, frames back, wall axis, start guesses: position and velocity (4,))
         for i in np.flatnonzero(which):
@@ -451,7 +466,7 @@ class Deanimator:
                 guesses.append(np.r_[(contact - before * (m - tau) / fps)[:2], before[:2]])
             fits.append((i, m, axis, guesses))
         if not fits:
-            return out_v, out_s, ok
+            return out_v, out_s, ok, landed, residual
         seen = [centres[:, i].ravel() for i, _, _, _ in fits]
         frames = max(m for _, m, _, _ in fits)
         per = 5  # a fit's spheres in the world: its two guesses, or x and its four forward differences
@@ -497,9 +512,11 @@ class Deanimator:
             if np.sign(states[0, 7 + axis]) == np.sign(states[m, 7 + axis]):
                 continue  # the fit found no bounce off that wall
             out_s[i], ok[i] = states[m, 10:13], True
-            if np.abs(cost(states, f)).reshape(3, 2).sum(axis=1).max() <= REPLAY_AGREEMENT:
+            off = np.abs(cost(states, f)).reshape(3, 2).sum(axis=1)  # per centre
+            residual[i], landed[i] = off[1:].sum(), off.max() <= REPLAY_AGREEMENT
+            if landed[i]:
                 out_v[i] = states[m, 7:10]
-        return out_v, out_s, ok
+        return out_v, out_s, ok, landed, residual
 
     def fit_through(self, centres: np.ndarray, balls, which: np.ndarray, elapsed: float, sliding: float,
                     braking: np.ndarray, iterations=6):
@@ -507,8 +524,8 @@ class Deanimator:
         velocity before it no frame shows: the velocities at the first frame that, played two frames in PyBullet
         (launch spins; the others at their own velocities), land on the other two (Gauss-Newton on forward
         differences, from the velocity after and its reflections off either wall). Returns the velocities and
-        spins (N, 3) at the last frame, which spheres' fits landed within REPLAY_AGREEMENT there and which within
-        it at both frames."""
+        spins (N, 3) at the last frame, which spheres' fits landed within REPLAY_AGREEMENT there, which within
+        it at both frames, and their L1 residuals over both (pixels, inf for the others)."""
         cam, fps = self.camera, self.fps
         radii = np.array([b.radius for b in balls])
         c1, c2, c3 = centres
@@ -542,9 +559,10 @@ class Deanimator:
                     break
             fit, end = play(x)
         near = np.abs(fit - seen).reshape(len(idx), 2, 2).sum(axis=2) <= REPLAY_AGREEMENT  # (fits, frames)
-        ok, both = np.zeros(len(balls), bool), np.zeros(len(balls), bool)
+        ok, both, residual = np.zeros(len(balls), bool), np.zeros(len(balls), bool), np.full(len(balls), np.inf)
         ok[idx], both[idx] = near[:, 1], near.all(axis=1)
-        return end[:, 7:10], end[:, 10:13], ok, both
+        residual[idx] = np.abs(fit - seen).reshape(len(idx), 4).sum(axis=1)
+        return end[:, 7:10], end[:, 10:13], ok, both, residual
 
     def decide(self, balls, posterior: np.ndarray, positions, velocities, spins, steps: int):
         """(balls, states): of the rollouts under the CANDIDATES most likely label assignments (each sphere's

@@ -201,13 +201,14 @@ def test_the_choices_experiment_measures_on_val(repo):
             assert all(0 <= r["label_accuracy"] <= 1 and r["position_20"] >= 0 for r in accel.values())
             assert accel[str(ACCEL_SD)]["label_accuracy"] == out["ablation"]["settings"][s]["ours"]["label_accuracy"]
         # so do the other module constants' sweeps at their configured values
-        from pipeline.deanimate import REPLAY_START, SPIN_BRAKING, THROUGH, WALL_ITERATIONS, WALL_SPIN
+        from pipeline.deanimate import (REPLAY_START, SPIN_BRAKING, THROUGH, WALL_ITERATIONS, WALL_OR_COLLISION,
+                                        WALL_SPIN)
         from pipeline.evidence import LAUNCH_SHARE
         for s in settings:
             ours = out["ablation"]["settings"][s]["ours"]["position_20"]
             for entry, value in (("spin_braking", SPIN_BRAKING), ("through", THROUGH), ("replay_start", REPLAY_START),
                                  ("launch_share", LAUNCH_SHARE), ("wall_spin", WALL_SPIN),
-                                 ("wall_iterations", WALL_ITERATIONS)):
+                                 ("wall_iterations", WALL_ITERATIONS), ("wall_or_collision", WALL_OR_COLLISION)):
                 assert np.isclose(out[entry]["settings"][s][str(value)]["position_20"], ours, rtol=1e-9), entry
             assert 0 <= out["evidence"][s]["launch_share"] <= 1
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):

@@ -14,7 +14,7 @@ from pipeline.evidence import friction_likelihood
 from pipeline.launch import launch_deceleration, launch_spin
 from pipeline.evaluation import SLIP_SPEED, TRUE_SPINS, Score, conditions, contact_speed, score_window
 from pipeline.generate import simulate
-from pipeline.motion import Replay
+from pipeline.motion import Replay, our_velocity
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.scene import label_table
 from pipeline.spynet import SpyNet
@@ -348,6 +348,51 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
     if frames_before == 3:
         monkeypatch.setattr("pipeline.deanimate.BOUNCE_FRAMES", 0)
         assert spin_error("ours") > size, truth[10:13]
+
+
+@pytest.mark.parametrize("radius, x0", [(0, 0.21), (1, 0.24), (2, 0.22)])
+def test_a_collision_the_replay_does_not_carry_is_also_fitted_as_a_bounce(tmp_path, monkeypatch, radius, x0):
+    """A sphere of each radius rolling at 2 m/s bounces off a wall between the first two buffer frames: the
+    replay of the last frame does not carry it, and `fit_through`'s fit lands on the centres with a spin 26-57
+    rad/s off (4.3-4.4 times the spin itself). `fit_bounces` fits the same centres as a bounce off the wall
+    and lands nearer: with WALL_OR_COLLISION "nearer" ours' spin is within 10% of the spin and its velocity
+    within 5%. (A scan of 3 radii x 3 speeds x 6 starts x bounces 2-4 frames before t+q, ours' velocity from the
+    buffer as evaluate computes it: "nearer" changed the state at t+q by more than 1% or 0.1 rad/s in 8 of 162,
+    better in 6 of them, these three among them.)"""
+    params = composed()
+    w = params["world"]
+    r, v0 = float(w["radii"][radius]), 2.0
+    ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=r, mass=float(w["masses"][radius]),
+                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
+                spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
+    cam = Camera.from_params(params["camera"], w)
+    with World(w, cam, [ball], 30, 0) as world:
+        world.reset([[x0, 0.0, r]], [[v0, 0.0, 0.0]], [[0.0, v0 / r, 0.0]])
+        states = [world.state()[0]]
+        for _ in range(10):
+            world.step_frame()
+            states.append(world.state()[0])
+    states = np.stack(states)
+    q = 3
+    t = int(np.argmax(np.diff(states[:, 7]) < -v0 / 2)) - q + 2  # the bounce between frames t+1 and t+2
+    truth = states[t + q]
+    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
+    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    size = np.abs(truth[10:12]).max()
+
+    def errors():
+        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
+        d.replay.radii_px = circles[-1, :, 2]
+        seen = cam.velocity_to_world(circles[-1, :, :2], our_velocity(circles[..., :2], d.replay), np.array([r]), 30)
+        assert seen[0, 0] < 0  # the buffer shows the sphere leaving the wall
+        velocity, spins = d.motion(circles, [ball], seen, 40)
+        return np.abs(velocity[0, :2] - truth[7:9]).max() / v0, np.abs(spins[0, :2] - truth[10:12]).max()
+
+    velocity, spin = errors()
+    assert velocity < 0.05 and spin < 0.1 * size, (velocity, spin, truth[7:13])
+    monkeypatch.setattr("pipeline.deanimate.WALL_OR_COLLISION", "collision")
+    assert errors()[1] > 3 * size
 
 
 @pytest.mark.parametrize("speed, angle, since", [(1.5, 45, 6), (1.0, 30, 10), (2.0, 60, 6)])
