@@ -21,8 +21,9 @@ SMOOTH = 0.25     # rolling deceleration is ~0.02 px/frame^2; centre noise gives
 COLLISION = 3.0   # sliding friction decelerates by at most mu_l g (~1.4 px/frame^2 at 256 px/m)
 REPLAY_AGREEMENT = 1.5  # pixels (L1) between the replayed and the seen centre at t+q
 # x mu_l g: a second difference above it is a collision (with the world's physics, `Replay`); below, friction. A
-# sliding sphere's is mu_l g plus the centres' noise (~0.1 px/frame^2). On val (ours, farneback), position error at
-# step 1, averaged over the settings: 0.254 px at 1.0, 0.246 at 1.25, 0.243 at 1.5, 0.244 at 2.0 (choices.json).
+# sliding sphere's is mu_l g plus the centres' noise (~0.1 px/frame^2). The val numbers of 1.0, 1.25, 1.5 and 2.0:
+# experiments/choices.json, "sliding_band" (1.25 has the lower step-20 error, 1.5 the lower step-1 error, by a
+# sphere or two; README).
 SLIDING_BAND = 1.5
 
 
