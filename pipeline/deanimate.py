@@ -558,10 +558,10 @@ class Deanimator:
                 if np.abs(step).max() < 1e-3:
                     break
             fit, end = play(x)
-        near = np.abs(fit - seen).reshape(len(idx), 2, 2).sum(axis=2) <= REPLAY_AGREEMENT  # (fits, frames)
+        off = np.abs(fit - seen).reshape(len(idx), 2, 2).sum(axis=2)  # (fits, frames) L1 pixels
         ok, both, residual = np.zeros(len(balls), bool), np.zeros(len(balls), bool), np.full(len(balls), np.inf)
-        ok[idx], both[idx] = near[:, 1], near.all(axis=1)
-        residual[idx] = np.abs(fit - seen).reshape(len(idx), 4).sum(axis=1)
+        ok[idx], both[idx] = off[:, 1] <= REPLAY_AGREEMENT, (off <= REPLAY_AGREEMENT).all(axis=1)
+        residual[idx] = off.sum(axis=1)
         return end[:, 7:10], end[:, 10:13], ok, both, residual
 
     def decide(self, balls, posterior: np.ndarray, positions, velocities, spins, steps: int):

@@ -55,25 +55,35 @@ def conditions(states: np.ndarray, radii: np.ndarray, t: int, q: int, future: in
 
 
 class StepErrors:
-    """Per-sphere L1 errors at each future step, pooled over windows, with each sphere's `conditions`."""
+    """Per-sphere L1 errors at each future step, pooled over windows, with each sphere's `conditions`; and each
+    window's error as eqs. 4.16 and 4.19 define it, the mean over its spheres, whose spread over windows is the
+    thesis's SD (Table 5.5: a sample's error, not a sphere's; n = 3 spheres a window there and here)."""
 
     def __init__(self, future: int):
         self.pos = [[] for _ in range(future + 1)]
         self.vel = [[] for _ in range(future + 1)]
+        self.window_pos = [[] for _ in range(future + 1)]
+        self.window_vel = [[] for _ in range(future + 1)]
         self.tags = {name: [] for name in CONDITIONS}
 
     def add(self, camera, fps, states_pred, pos_true, vel_true, tags: dict[str, np.ndarray]) -> None:
         """states_pred (steps + 1, N, 13) against true pixels pos/vel (N, steps + 1, 2); tags: `conditions` (N,)."""
+        if not len(pos_true):
+            return  # no sphere, no window error (eq. 4.16's mean over none)
         pos = camera.project(states_pred[..., 0:3])  # (steps+1, N, 2)
         vel = camera.velocity_to_pixels(states_pred[..., 0:3], states_pred[..., 7:10], fps)
         for w in range(1, len(self.pos)):
-            self.pos[w] += mean_l1(pos[w], pos_true[:, w]).tolist()
-            self.vel[w] += mean_l1(vel[w], vel_true[:, w]).tolist()
+            p, v = mean_l1(pos[w], pos_true[:, w]), mean_l1(vel[w], vel_true[:, w])
+            self.pos[w] += p.tolist()
+            self.vel[w] += v.tolist()
+            self.window_pos[w].append(float(p.mean()))
+            self.window_vel[w].append(float(v.mean()))
         for name in CONDITIONS:
             self.tags[name] += np.asarray(tags[name]).tolist()
 
     def merge(self, other: "StepErrors") -> None:
-        for mine, theirs in ((self.pos, other.pos), (self.vel, other.vel)):
+        for mine, theirs in ((self.pos, other.pos), (self.vel, other.vel), (self.window_pos, other.window_pos),
+                             (self.window_vel, other.window_vel)):
             for w in range(len(mine)):
                 mine[w] += theirs[w]
         for name in CONDITIONS:
@@ -82,9 +92,13 @@ class StepErrors:
     def summary(self, steps=None) -> dict:
         steps = steps or range(1, len(self.pos))
         ok = bool(self.pos[1])
+
+        def of(spheres, windows):  # the window's mean and SD beside the spheres' spread
+            return {**spread(spheres), **{f"window_{k}": v for k, v in mean_sd(windows).items()}} if ok else None
+
         return {
-            "position_error": {str(w): spread(self.pos[w]) if ok else None for w in steps},
-            "velocity_error": {str(w): spread(self.vel[w]) if ok else None for w in steps},
+            "position_error": {str(w): of(self.pos[w], self.window_pos[w]) for w in steps},
+            "velocity_error": {str(w): of(self.vel[w], self.window_vel[w]) for w in steps},
         }
 
     def breakdown(self, step: int) -> dict:
@@ -142,10 +156,12 @@ class Score:
                "label_accuracy": [float(np.sum(self.label_hits)), len(self.label_hits)],
                "label_accuracy_cnn": [float(np.sum(self.cnn_hits)), len(self.cnn_hits)],
                "recon_mse": [float(np.sum(self.recon)), len(self.recon)]}
-        for what, lists in (("position_error", self.errors.pos), ("velocity_error", self.errors.vel)):
+        e = self.errors
+        for what, lists in (("position_error", e.pos), ("velocity_error", e.vel),
+                            ("position_window", e.window_pos), ("velocity_window", e.window_vel)):
             for k in REPORT_STEPS:
-                e = np.asarray(lists[k], dtype=float)
-                out[f"{what}.{k}"] = [float(e.sum()), float((e * e).sum()), e.size]
+                x = np.asarray(lists[k], dtype=float)
+                out[f"{what}.{k}"] = [float(x.sum()), float((x * x).sum()), x.size]
         return out
 
     def metrics(self, mm_per_px: float) -> dict:
@@ -198,7 +214,10 @@ STATISTICS = {**{f"detection.{k}": ("detection", _detection(k)) for k in ("accur
               "label_accuracy": ("label_accuracy", _mean), "label_accuracy_cnn": ("label_accuracy_cnn", _mean),
               "recon_mse": ("recon_mse", _mean),
               **{f"{what}.{k}": (f"{what}_error.{k}", _mean) for what in ("position", "velocity") for k in REPORT_STEPS},
-              **{f"{what}_sd.{k}": (f"{what}_error.{k}", _sd) for what in ("position", "velocity") for k in REPORT_STEPS}}
+              **{f"{what}_sd.{k}": (f"{what}_error.{k}", _sd) for what in ("position", "velocity") for k in REPORT_STEPS},
+              # eq. 4.16's window errors: the SD the thesis reports (Table 5.5)
+              **{f"{what}_window_sd.{k}": (f"{what}_window.{k}", _sd) for what in ("position", "velocity")
+                 for k in REPORT_STEPS}}
 
 
 def _weights(n: int, draws: int, seed: int) -> np.ndarray:

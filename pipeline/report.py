@@ -26,7 +26,8 @@ def fmt(x, digits=4) -> str:
 
 
 def mean_pm_sd(m: dict) -> str:
-    return f"{fmt(m['mean'], 2)} ± {fmt(m['sd'], 2)}"
+    """The mean ± the SD over windows (eq. 4.16's error of a window, as Table 5.5 spreads it)."""
+    return f"{fmt(m['mean'], 2)} ± {fmt(m['window_sd'], 2)}"
 
 
 def with_ci(row: dict | None, digits=4) -> str:
@@ -175,7 +176,9 @@ def error_table(params: dict, res, published: dict) -> list[str]:
                              *(f"{fmt(v, 2)} ± {fmt(d, 2)}" for v, d in zip(pub["velocity"], pub["velocity_sd"]))])
     return ["## Position and velocity error at future steps (Tables 5.4 and 5.5)", "",
             "Mean L1 in pixels (position) and pixels per frame (velocity) over matched spheres, "
-            "± the standard deviation over spheres (published: Table 5.4 ± Table 5.5).", "",
+            "± the standard deviation over windows of a window's error, the mean over its spheres (eqs. 4.16, 4.19: "
+            "the thesis's error of a sample, whose SD Table 5.5 gives; 3 spheres a window there and here); the SD "
+            "over spheres is in the tail table (published: Table 5.4 ± Table 5.5).", "",
             table(["setting", "flow", "estimator", *(f"pos {k}" for k in STEPS), *(f"vel {k}" for k in STEPS)], rows), ""]
 
 
@@ -225,13 +228,17 @@ def tail_table(params: dict, res, published: dict) -> list[str]:
             for e in ESTIMATORS:
                 m = (res.eval(s, flow, estimator=e) or {}).get("position_error", {}).get(k)
                 if m and "median" in m:
-                    rows.append([s, flow, e, *(fmt(m[key], 2) for key in ("mean", "sd", "median", "p90"))])
+                    rows.append([s, flow, e, *(fmt(m[key], 2) for key in ("mean", "sd", "window_sd", "median", "p90"))])
             pub = published["errors"].get(s, {}).get(flow)
             if pub:
-                rows.append([s, flow, "published", fmt(pub["position"][-1], 2), fmt(pub["position_sd"][-1], 2), "—", "—"])
+                rows.append([s, flow, "published", fmt(pub["position"][-1], 2), "—", fmt(pub["position_sd"][-1], 2),
+                             "—", "—"])
     return [f"The tail of the position error at step {k} (pixels, over matched spheres): where the SD is larger "
-            "than the mean, a few windows fail badly and the median says more of the typical window.", "",
-            table(["setting", "flow", "estimator", "mean", "SD", "median", "90th percentile"], rows), ""]
+            "than the mean, a few windows fail badly and the median says more of the typical window. The SD over "
+            "windows spreads each window's mean over its spheres (eq. 4.16), as the thesis's Table 5.5 does; one "
+            "sphere's failure weighs a third in it.", "",
+            table(["setting", "flow", "estimator", "mean", "SD over spheres", "SD over windows", "median",
+                   "90th percentile"], rows), ""]
 
 
 CONDITION_NAMES = {"start": "window start (frames)", "slipping": "slips at t+q", "collision_buffer": "collides in the buffer",
@@ -687,8 +694,9 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             row("vel 1 (px/frame)", cell, m["velocity_error"]["1"]["mean"], STEP1_BOUND, False, 3)
             pub = published["errors"].get(s, {}).get(flow)
             if pub:
-                row(f"pos {k20} SD (px) <= published", cell, p20["sd"], pub["position_sd"][-1], False, 2,
-                    f"median {fmt(p20['median'], 2)}, 90th percentile {fmt(p20['p90'], 2)}")
+                row(f"pos {k20} SD over windows (px) <= published", cell, p20["window_sd"], pub["position_sd"][-1],
+                    False, 2, f"SD over spheres {fmt(p20['sd'], 2)}, median {fmt(p20['median'], 2)}, "
+                    f"90th percentile {fmt(p20['p90'], 2)}")
             row("label accuracy", cell, m["label_accuracy"], LABEL_BOUNDS.get(s, 1.0), True, 4)
             row("reconstruction MSE", cell, m["recon_mse"], RECON_BOUND, False, 4)
             row("detection mIoU", cell, m["detection"]["miou"], MIOU_BOUND, True, 4)
@@ -788,8 +796,8 @@ def worse_than_thesis(params: dict, res, thesis: dict) -> list[str]:
                 for what in ("position", "velocity"):
                     notes += against_published(stat(res, s, flow, name=f"{what}.{k}"), pub[what][i], False,
                                                f"{s}/{flow}: {what} error at step {k}", 2)
-                    notes += against_published(stat(res, s, flow, name=f"{what}_sd.{k}"), pub[f"{what}_sd"][i], False,
-                                               f"{s}/{flow}: {what} SD at step {k}", 2)
+                    notes += against_published(stat(res, s, flow, name=f"{what}_window_sd.{k}"), pub[f"{what}_sd"][i],
+                                               False, f"{s}/{flow}: {what} SD over windows at step {k}", 2)
     for key, pub in thesis["input_ablation_friction"].items():  # Table 5.6; its buffer_flow rows are 5.3's
         flow, kind = key.split("/") if "/" in key else (f0, key)
         if kind != MAIN_INPUT:

@@ -22,6 +22,8 @@ def simulated_scores(rng, shift=0.0, sims=30):
             base = rng.gamma(2.0, w / 4, n)
             score.errors.pos[w] = (base + shift).tolist()
             score.errors.vel[w] = (base / 10).tolist()
+            score.errors.window_pos[w] = [float(np.mean(base + shift))]  # the simulation's spheres: one window
+            score.errors.window_vel[w] = [float(np.mean(base / 10))]
         scores.append(score)
     return scores
 
@@ -45,6 +47,8 @@ def test_values_are_the_pooled_numbers_of_the_merged_score():
     for k in ("1", "5", "10", "20"):
         assert np.isclose(out[f"position.{k}"]["ours"]["value"], m["position_error"][k]["mean"])
         assert np.isclose(out[f"position_sd.{k}"]["ours"]["value"], m["position_error"][k]["sd"])
+        assert np.isclose(out[f"position_window_sd.{k}"]["ours"]["value"], m["position_error"][k]["window_sd"])
+        assert np.isclose(out[f"velocity_window_sd.{k}"]["ours"]["value"], m["velocity_error"][k]["window_sd"])
         assert np.isclose(out[f"velocity.{k}"]["ours"]["value"], m["velocity_error"][k]["mean"])
         lo, hi = out[f"position.{k}"]["ours"]["ci"]
         assert lo < m["position_error"][k]["mean"] < hi

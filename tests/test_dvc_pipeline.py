@@ -65,6 +65,7 @@ def test_flow_proposals_models_metrics(repo):
                 assert set(m) >= {"detection", "label_accuracy", "label_accuracy_cnn", "recon_mse", "position_error",
                                   "velocity_error", "inference_s", "reference"}
                 assert set(m["position_error"]) == {"1", "5", "10", "20"}
+                assert {"mean", "sd", "median", "p90", "window_mean", "window_sd"} <= set(m["position_error"]["20"])
                 assert set(m["inference_s"]["breakdown"]) == {"flow", "detection", "cnn", "physics"}
                 val = json.loads((cell / "val" / f"{estimator}.json").read_text())
                 assert "inference_s" not in val and val["flow_epe"] == epe["val"] and val["windows"] == SMOKE["generate"]["sims"]["val"] * SMOKE["flow"]["windows"]["val"]

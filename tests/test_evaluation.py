@@ -12,7 +12,8 @@ from pipeline.errors import DataError
 from pipeline.dataset import load_simulation, write_simulation
 from pipeline.evidence import friction_likelihood
 from pipeline.launch import launch_deceleration, launch_spin
-from pipeline.evaluation import SLIP_SPEED, TRUE_SPINS, Score, conditions, contact_speed, score_window
+from pipeline.evaluation import (CONDITIONS, SLIP_SPEED, TRUE_SPINS, Score, StepErrors, conditions, contact_speed,
+                                 score_window)
 from pipeline.generate import simulate
 from pipeline.motion import Replay, our_velocity
 from pipeline.physics import Ball, World, rolling_spin
@@ -104,6 +105,29 @@ def checkpoint(tmp_path, setting="mass", kind="buffer_flow"):
     save_checkpoint(path, model, {"setting": setting, "flow": "farneback", "input": kind, "kind": kind, "q": 3, "channels": 13,
                                   "crop": 128, "size": 64, "labels": label_table(setting, params["world"])})
     return path
+
+
+def test_a_windows_error_is_the_mean_over_its_spheres_and_its_sd_is_over_windows():
+    """Eq. 4.16: a window's error is the mean over its spheres; the thesis's SD (Table 5.5) spreads those, so one
+    sphere's failure weighs a third of its window's there, where over spheres it stands alone."""
+    params = composed()
+    cam = Camera.from_params(params["camera"], params["world"])
+    future, tags = 2, {name: np.zeros(3) for name in CONDITIONS}
+    states = np.zeros((future + 1, 3, 13))
+    states[..., 0:3] = [[-0.2, 0.1, 0.07], [0.0, 0.0, 0.07], [0.3, -0.2, 0.07]]
+    states[..., 7:10] = [0.5, -0.2, 0.0]
+    pos = np.swapaxes(cam.project(states[..., 0:3]), 0, 1)  # (N, steps + 1, 2)
+    vel = np.swapaxes(cam.velocity_to_pixels(states[..., 0:3], states[..., 7:10], 30), 0, 1)
+    errors = StepErrors(future)
+    for off in ([[1.0, 0.0], [0.0, 2.0], [-20.0, 10.0]], [[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]]):
+        errors.add(cam, 30, states, pos + np.array(off)[:, None], vel + np.array(off)[:, None] / 10, tags)
+    errors.add(cam, 30, states[:, :0], pos[:0], vel[:0], {name: np.zeros(0) for name in CONDITIONS})  # none: nothing
+    got = errors.summary()["position_error"]["2"]
+    per_sphere = np.array([1.0, 2.0, 30.0, 1.0, 1.0, 1.0])
+    assert got["mean"] == pytest.approx(per_sphere.mean()) and got["sd"] == pytest.approx(per_sphere.std())
+    assert got["window_mean"] == pytest.approx(6.0) and got["window_sd"] == pytest.approx(5.0)  # windows 11 and 1
+    assert errors.summary()["velocity_error"]["1"]["window_sd"] == pytest.approx(0.5)
+    assert got["window_sd"] < got["sd"]
 
 
 def test_equal_checkpoints_are_equal_files(tmp_path):
