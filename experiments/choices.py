@@ -34,6 +34,23 @@ from pipeline.scene import label_table  # noqa: E402
 
 OUT = Path("experiments/choices.json")
 SPLIT = "val"
+# What each choice's paired interval covers (pipeline.evaluation.STATISTICS): a difference is a win only where
+# its interval excludes zero.
+PAIRED = ("label_accuracy", "position.1", "position.20")
+
+
+def paired(terms: dict[str, list], chosen: str, params: dict, name: str) -> dict:
+    """Each value's difference from the configured one (`chosen`) on the val simulations of every setting together
+    ({value: their Score.terms()}, the same simulations in the same order): {value: {statistic: the value minus
+    the configured one, the 95% interval of the paired bootstrap over simulations, its verdict}} (PAIRED)."""
+    from pipeline.evaluation import bootstrap
+    from stages.evaluate import seed_for
+
+    out, draws = {}, int(params["evaluate"]["bootstrap"])
+    for value in (v for v in terms if v != chosen and chosen in terms):
+        got = bootstrap({value: terms[value], chosen: terms[chosen]}, draws, seed_for(params, "choices", name, value))
+        out[value] = {stat: got[stat][f"{value}_minus_{chosen}"] for stat in PAIRED}
+    return out
 
 
 def farneback_scales(params: dict, settings, scales) -> dict:
@@ -253,12 +270,12 @@ def calibration(params: dict, settings) -> dict:
         for on in (False, True):
             p = copy.deepcopy(params)
             p["evaluate"]["calibrate"] = on
-            scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            scores, _, mm, _ = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
             m = scores["ours"].metrics(mm)
             out[setting][str(on).lower()] = {"recon_mse": m["recon_mse"], "miou": m["detection"]["miou"],
                                              "position_20": m["position_error"]["20"]["mean"],
                                              "position_20_median": m["position_error"]["20"]["median"]}
-    return out
+    return {"settings": out}
 
 
 def spin_choice(params: dict, settings) -> dict:
@@ -273,13 +290,13 @@ def spin_choice(params: dict, settings) -> dict:
         for spin in SPINS:
             p = copy.deepcopy(params)
             p["evaluate"]["spin"] = spin
-            scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            scores, _, mm, _ = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
             m = scores["ours"].metrics(mm)
             out[setting][spin] = {"position_1": m["position_error"]["1"]["mean"],
                                   "position_20": m["position_error"]["20"]["mean"],
                                   "position_20_median": m["position_error"]["20"]["median"],
                                   "spin_error": m["spin_error"]["mean"], "slip_accuracy": m["slip_accuracy"]}
-    return out
+    return {"settings": out}
 
 
 def ablation(params: dict, settings) -> dict:
@@ -294,30 +311,33 @@ def ablation(params: dict, settings) -> dict:
                 "position_1": m["position_error"]["1"]["mean"], "position_20": m["position_error"]["20"]["mean"],
                 "velocity_1": m["velocity_error"]["1"]["mean"], "recon_mse": m["recon_mse"]}
 
-    out = {}
+    out, pooled = {}, {}
     for setting in settings:
         out[setting] = {}
         for part in ["ours", *PARTS]:
             p = copy.deepcopy(params)
             if part != "ours":  # its other choice: the thesis's, or for a part where ours is the thesis's, ours'
                 p["evaluate"][part] = next(c for c in PARTS[part] if c != params["evaluate"][part])
-            scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
             out[setting][part] = {**row(scores["ours"].metrics(mm)), **({"value": p["evaluate"][part]} if part in PARTS else {})}
+            pooled.setdefault(part, []).extend(terms["ours"])
             if part == "ours":
                 out[setting]["thesis"] = row(scores["thesis"].metrics(mm))
-    return out
+                pooled.setdefault("thesis", []).extend(terms["thesis"])
+    return {"settings": out, "parts": list(PARTS), "paired": paired(pooled, "ours", params, "ablation")}
 
 
 def module_constant(params: dict, settings, module: str, name: str, values, row) -> dict:
     """Ours on the val windows (farneback) with each value of a module constant (set in this process, where the
-    simulations are scored: one worker): {setting: {value: row(ours' metrics)}}."""
+    simulations are scored: one worker): {"settings": {setting: {value: row(ours' metrics)}}, "paired": each value
+    against the configured one (`paired`)}."""
     import importlib
 
     import stages.evaluate
     from stages.evaluate import evaluate_split
 
     mod = importlib.import_module(module)
-    out, chosen = {}, getattr(mod, name)
+    out, chosen, pooled = {}, getattr(mod, name), {}
     p = copy.deepcopy(params)
     p["parallel"]["n_jobs"] = 1
     try:
@@ -325,12 +345,13 @@ def module_constant(params: dict, settings, module: str, name: str, values, row)
             setattr(mod, name, value)
             stages.evaluate._DEANIMATORS.clear()  # a Replay holds SLIDING_BAND
             for setting in settings:
-                scores, _, mm = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+                scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
                 out.setdefault(setting, {})[str(value)] = row(scores["ours"].metrics(mm))
+                pooled.setdefault(str(value), []).extend(terms["ours"])
     finally:
         setattr(mod, name, chosen)
         stages.evaluate._DEANIMATORS.clear()
-    return out
+    return {"settings": out, "paired": paired(pooled, str(chosen), params, name)}
 
 
 def _steps(m: dict) -> dict:
@@ -448,13 +469,15 @@ def spynet_variants(params: dict) -> dict:
     return out
 
 
+# `--only`: each returns its entry of choices.json but the commit: {"settings": {setting: ...}}, and where it has
+# them the paired intervals against the configured value ("paired")
 ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sliding_band": sliding_band,
         "accel_sd": accel_sd, "bounce_frames": bounce_frames, "bounce_iterations": bounce_iterations,
         "spin_braking": spin_braking, "through": through,
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
         "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision,
-        "spynet": lambda params, settings: spynet_runs(params, settings, spynet_variants(params)),
-        "spynet_floor": spynet_floor}  # `--only`
+        "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
+        "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)}}
 
 
 def commit() -> str:
@@ -472,8 +495,7 @@ def main() -> None:
     only = parser.parse_args().only
     if only:  # one key of the committed file, with the commit it was measured at
         result = json.loads(OUT.read_text())
-        result[only] = {"commit": commit(), "settings": ONLY[only](PARAMS, PARAMS["grid"]["settings"]),
-                        **({"parts": list(PARTS)} if only == "ablation" else {})}
+        result[only] = {"commit": commit(), **ONLY[only](PARAMS, PARAMS["grid"]["settings"])}
         write_text(OUT, json.dumps(result, indent=2) + "\n")
         print(f"wrote {OUT}")
         return
@@ -495,22 +517,7 @@ def main() -> None:
         "cnn": cnn_runs(params, settings, "farneback", {"no augmentation": {"augment": False},
                                                        "lr 0.1 (the thesis's)": {"lr": 0.1}}),
         "learning_curve": cnn_runs(params, weak, "farneback", curve),
-        "spynet": {"commit": commit(), "settings": spynet_runs(params, settings, spynet_variants(params))},
-        "spynet_floor": {"commit": commit(), "settings": spynet_floor(params, settings)},
-        "calibrate": {"commit": commit(), "settings": calibration(params, settings)},
-        "spin": {"commit": commit(), "settings": spin_choice(params, settings)},
-        "ablation": {"commit": commit(), "parts": list(PARTS), "settings": ablation(params, settings)},
-        "sliding_band": {"commit": commit(), "settings": sliding_band(params, settings)},
-        "accel_sd": {"commit": commit(), "settings": accel_sd(params, settings)},
-        "bounce_frames": {"commit": commit(), "settings": bounce_frames(params, settings)},
-        "bounce_iterations": {"commit": commit(), "settings": bounce_iterations(params, settings)},
-        "spin_braking": {"commit": commit(), "settings": spin_braking(params, settings)},
-        "through": {"commit": commit(), "settings": through(params, settings)},
-        "replay_start": {"commit": commit(), "settings": replay_start(params, settings)},
-        "launch_share": {"commit": commit(), "settings": launch_share(params, settings)},
-        "wall_spin": {"commit": commit(), "settings": wall_spin(params, settings)},
-        "wall_iterations": {"commit": commit(), "settings": wall_iterations(params, settings)},
-        "wall_or_collision": {"commit": commit(), "settings": wall_or_collision(params, settings)},
+        **{key: {"commit": commit(), **measure(params, settings)} for key, measure in ONLY.items()},
     }
     write_text(OUT, json.dumps(result, indent=2) + "\n")
     print(f"wrote {OUT}")

@@ -322,6 +322,14 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
             rows.append([s, label, *(fmt(m[key], d) for _, key, d in ABLATED)])
             means.setdefault(name, []).append(m["position_20"])
     worst = max((n for n in means if n not in ("ours", "thesis")), key=lambda n: np.mean(means[n]))
+    pairs = ab.get("paired") or {}
+    diffs = [["the thesis's estimator" if name == "thesis" else f"`{name}: {yaml_value(ab['settings'][next(iter(ab['settings']))][name]['value'])}`",
+              *(f"{with_ci(pairs[name][k], d)} {MARK[pairs[name][k]['verdict']]}" for k, d in
+                (("label_accuracy", 3), ("position.1", 3), ("position.20", 2)))] for name in pairs]
+    paired_table = ["Each switched part (and the thesis's estimator) minus ours as configured, on every setting's val "
+                    "simulations together, with the 95% interval of the paired bootstrap over simulations; "
+                    "**better** or **worse** where it excludes zero, ≈ where no difference was measured:", "",
+                    table(["switched", "label acc", "pos 1", "pos 20"], diffs), ""] if diffs else []
     return ["## What each part of ours buys (val)", "",
             "Ours on the val windows (farneback) as configured, then with one part at a time switched to its "
             "other choice: the thesis's, or where ours is the thesis's, the alternative "
@@ -331,7 +339,7 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
             f"Averaged over the settings, ours' step-20 error on val is {np.mean(means['ours']):.2f} px as configured; "
             f"the part whose loss costs most there is `{worst}` ({np.mean(means[worst]):.2f} px without it). "
             "The test split was scored once, as configured: the tables above.", "",
-            table(["setting", "estimator", *(name for name, _, _ in ABLATED)], rows), ""]
+            table(["setting", "estimator", *(name for name, _, _ in ABLATED)], rows), "", *paired_table]
 
 
 def buffer_q_section(params: dict, res, published: dict) -> list[str]:
@@ -447,6 +455,17 @@ P1 = ("position_1", "position error at step 1 (px)", 3)
 P20 = ("position_20", "position error at step 20 (px)", 2)
 
 
+PAIRED_WHAT = ("ours' val position error at steps 1 and 20 (px), every setting's simulations together: each other "
+               "value minus the configured one, 95% paired interval")
+
+
+def paired_cells(paired: dict, values: list[str]) -> str:
+    """Each value's paired differences from the configured one at steps 1 and 20 (experiments.choices.paired), the
+    verdict marked where its interval excludes zero."""
+    return " / ".join(f"{v}: " + ", ".join(f"{with_ci(paired[v][k], d)} {MARK[paired[v][k]['verdict']]}"
+                                          for k, d in (("position.1", 3), ("position.20", 2))) for v in values)
+
+
 def choices_section(params: dict, res, published: dict) -> list[str]:
     """Each tuned constant of the default profile beside the val number that chose it (experiments/choices.json
     and the pipeline's own val outputs)."""
@@ -551,6 +570,9 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                          f"ours' val {what}: at {' / '.join(values)}{' ' + unit if unit else ''}",
                          " / ".join(", ".join(fmt(got["settings"][s][v][key], digits) for v in values)
                                     for s in settings if s in got["settings"])])
+        if got and got.get("paired"):
+            rows.append([f"{constant}; measured at {got['commit']})", PAIRED_WHAT,
+                         paired_cells(got["paired"], [v for v in values if v in got["paired"]])])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
             rows.append([f"training the CNN on our proposals only ({setting}, {flow})",

@@ -74,7 +74,8 @@ def seed_for(params: dict, *names: str) -> int:
 
 
 def evaluate_split(params: dict, setting: str, flow: str, input_name: str, split: str, progress: bool = True):
-    """One split: ({estimator: merged Score}, the paired bootstrap over its simulations, mm per pixel)."""
+    """One split: ({estimator: merged Score}, the paired bootstrap over its simulations, mm per pixel,
+    {estimator: [each simulation's Score.terms()]}: what another pairing (experiments.choices) resamples)."""
     root = paths.sims(setting, split)
     dirs = sim_dirs(root)
     if not dirs:
@@ -92,7 +93,7 @@ def evaluate_split(params: dict, setting: str, flow: str, input_name: str, split
     draws = int(params["evaluate"]["bootstrap"])
     compare = bootstrap(terms, draws, seed_for(params, setting, flow, input_name, split))
     camera = Camera.from_json(load_info(dirs[0])["camera"])
-    return merged, compare, 1000.0 / camera.pixels_per_metre
+    return merged, compare, 1000.0 / camera.pixels_per_metre, terms
 
 
 def time_split(params: dict, setting: str, flow: str, input_name: str, split: str) -> dict:
@@ -158,7 +159,7 @@ def main(argv: list[str]) -> None:
     cell = (args.setting, args.flow, args.input)
     heads = {}
     for split in SCORED_SPLITS:
-        scores, compare, mm_per_px = evaluate_split(params, *cell, split)
+        scores, compare, mm_per_px, _ = evaluate_split(params, *cell, split)
         epe = {"flow_epe": flow_epe[split]} if split in flow_epe else {}  # where the flow stage stores flows (val)
         metrics = {est: {**score.metrics(mm_per_px), **epe} for est, score in scores.items()}
         if split == "test":

@@ -201,6 +201,18 @@ def test_the_choices_experiment_measures_on_val(repo):
             assert {"0.05", "0.1", "0.15", str(ACCEL_SD)} <= set(accel)
             assert all(0 <= r["label_accuracy"] <= 1 and r["position_20"] >= 0 for r in accel.values())
             assert accel[str(ACCEL_SD)]["label_accuracy"] == out["ablation"]["settings"][s]["ours"]["label_accuracy"]
+        # every sweep and the ablation pair each other value with the configured one on the same val simulations
+        from pipeline.deanimate import PARTS
+        sweeps = ("sliding_band", "accel_sd", "bounce_frames", "bounce_iterations", "spin_braking", "through",
+                  "replay_start", "launch_share", "wall_spin", "wall_iterations", "wall_or_collision")
+        for entry in sweeps:
+            values = set(next(iter(out[entry]["settings"].values())))
+            assert set(out[entry]["paired"]) < values and len(out[entry]["paired"]) == len(values) - 1, entry
+        assert set(out["ablation"]["paired"]) == {*PARTS, "thesis"}
+        for diffs in [d for entry in (*sweeps, "ablation") for d in out[entry]["paired"].values()]:
+            assert set(diffs) == {"label_accuracy", "position.1", "position.20"}
+            assert all(d["ci"][0] <= d["ci"][1] and d["verdict"] in ("better", "worse", "no difference measured")
+                       for d in diffs.values())
         # so do the other module constants' sweeps at their configured values
         from pipeline.deanimate import (REPLAY_START, SPIN_BRAKING, THROUGH, WALL_ITERATIONS, WALL_OR_COLLISION,
                                         WALL_SPIN)
