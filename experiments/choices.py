@@ -46,8 +46,10 @@ def paired(terms: dict[str, list], chosen: str, params: dict, name: str) -> dict
     from pipeline.evaluation import bootstrap
     from stages.evaluate import seed_for
 
+    if chosen not in terms:  # a sweep that leaves the configured value out pairs nothing
+        return {}
     out, draws = {}, int(params["evaluate"]["bootstrap"])
-    for value in (v for v in terms if v != chosen and chosen in terms):
+    for value in (v for v in terms if v != chosen):
         got = bootstrap({value: terms[value], chosen: terms[chosen]}, draws, seed_for(params, "choices", name, value))
         out[value] = {stat: got[stat][f"{value}_minus_{chosen}"] for stat in PAIRED}
     return out

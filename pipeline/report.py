@@ -42,6 +42,11 @@ MARK = {"better": "**better**", "worse": "**worse**", "smaller": "**smaller**", 
         "no difference measured": "≈"}
 
 
+def marked(diff: dict, digits: int) -> str:
+    """A difference with its 95% interval and its verdict's mark ({"value", "ci", "verdict"})."""
+    return f"{with_ci(diff, digits)} {MARK[diff['verdict']]}"
+
+
 def stat(res, setting, flow, kind=MAIN_INPUT, split="test", name="", estimator="ours") -> dict | None:
     """One statistic's row of compare.json: for an estimator ({"value", "ci"}) or the difference
     (estimator `ours_minus_thesis`: {"value", "ci", "verdict"})."""
@@ -314,18 +319,17 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
     if not ab:
         return []
     ev = params["evaluate"]
-    rows, means = [], {}
+    rows, means, labels = [], {}, {}
     for s, variants in ab["settings"].items():
         for name, m in variants.items():
-            label = {"ours": "ours as configured", "thesis": "the thesis's estimator"}.get(name) or \
+            labels[name] = {"ours": "ours as configured", "thesis": "the thesis's estimator"}.get(name) or \
                 f"ours, `{name}: {yaml_value(m['value'])}`"
-            rows.append([s, label, *(fmt(m[key], d) for _, key, d in ABLATED)])
+            rows.append([s, labels[name], *(fmt(m[key], d) for _, key, d in ABLATED)])
             means.setdefault(name, []).append(m["position_20"])
     worst = max((n for n in means if n not in ("ours", "thesis")), key=lambda n: np.mean(means[n]))
     pairs = ab.get("paired") or {}
-    diffs = [["the thesis's estimator" if name == "thesis" else f"`{name}: {yaml_value(ab['settings'][next(iter(ab['settings']))][name]['value'])}`",
-              *(f"{with_ci(pairs[name][k], d)} {MARK[pairs[name][k]['verdict']]}" for k, d in
-                (("label_accuracy", 3), ("position.1", 3), ("position.20", 2)))] for name in pairs]
+    diffs = [[labels[name], *(marked(diff[k], d) for k, d in (("label_accuracy", 3), ("position.1", 3),
+                                                              ("position.20", 2)))] for name, diff in pairs.items()]
     paired_table = ["Each switched part (and the thesis's estimator) minus ours as configured, on every setting's val "
                     "simulations together, with the 95% interval of the paired bootstrap over simulations; "
                     "**better** or **worse** where it excludes zero, ≈ where no difference was measured:", "",
@@ -462,8 +466,8 @@ PAIRED_WHAT = ("ours' val position error at steps 1 and 20 (px), every setting's
 def paired_cells(paired: dict, values: list[str]) -> str:
     """Each value's paired differences from the configured one at steps 1 and 20 (experiments.choices.paired), the
     verdict marked where its interval excludes zero."""
-    return " / ".join(f"{v}: " + ", ".join(f"{with_ci(paired[v][k], d)} {MARK[paired[v][k]['verdict']]}"
-                                          for k, d in (("position.1", 3), ("position.20", 2))) for v in values)
+    return " / ".join(f"{v}: " + ", ".join(marked(paired[v][k], d) for k, d in (("position.1", 3), ("position.20", 2)))
+                      for v in values)
 
 
 def choices_section(params: dict, res, published: dict) -> list[str]:
@@ -562,15 +566,17 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
               (("label_accuracy", "label accuracy", 3), P20)))
     for entry, constant, unit, keys in swept:  # a module constant's val sweep (experiments.choices.module_constant)
         got = (ch or {}).get(entry)
-        for key, what, digits in keys if got else ():
-            values = list(next(iter(got["settings"].values())))
-            if unit:  # numbers, in order; named choices as swept
-                values = sorted(values, key=float)
+        if not got:
+            continue
+        values = list(next(iter(got["settings"].values())))
+        if unit:  # numbers, in order; named choices as swept
+            values = sorted(values, key=float)
+        for key, what, digits in keys:
             rows.append([f"{constant}; measured at {got['commit']})",
                          f"ours' val {what}: at {' / '.join(values)}{' ' + unit if unit else ''}",
                          " / ".join(", ".join(fmt(got["settings"][s][v][key], digits) for v in values)
                                     for s in settings if s in got["settings"])])
-        if got and got.get("paired"):
+        if got.get("paired"):
             rows.append([f"{constant}; measured at {got['commit']})", PAIRED_WHAT,
                          paired_cells(got["paired"], [v for v in values if v in got["paired"]])])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
@@ -622,7 +628,7 @@ def difference_table(params: dict, res, published: dict) -> list[str]:
         if res.compare(s, flow, kind):
             diffs = [(stat(res, s, flow, kind, name=key, estimator="ours_minus_thesis"), digits)
                      for _, key, digits in COMPARED]
-            rows.append([s, flow, kind, *(f"{with_ci(d, digits)} {MARK[d['verdict']]}" if d else "—"
+            rows.append([s, flow, kind, *(marked(d, digits) if d else "—"
                                           for d, digits in diffs)])
     return ["## Ours against the thesis's estimator", "",
             "Ours minus the thesis's estimator on the same test windows with the same CNN, with the 95% interval of "
