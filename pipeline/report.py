@@ -330,9 +330,12 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
     pairs = ab.get("paired") or {}
     diffs = [[labels[name], *(marked(diff[k], d) for k, d in (("label_accuracy", 3), ("position.1", 3),
                                                               ("position.20", 2)))] for name, diff in pairs.items()]
+    picked = rule_picks({name: diff for name, diff in pairs.items() if name in ab.get("parts", [])})
     paired_table = ["Each switched part (and the thesis's estimator) minus ours as configured, on every setting's val "
                     "simulations together, with the 95% interval of the paired bootstrap over simulations; "
-                    "**better** or **worse** where it excludes zero, ≈ where no difference was measured:", "",
+                    "**better** or **worse** where it excludes zero, ≈ where no difference was measured (the rule of "
+                    "\"How choices were made\" " + ("keeps every part as configured" if picked is None else
+                                                   f"switches to {labels[picked]}") + "):", "",
                     table(["switched", "label acc", "pos 1", "pos 20"], diffs), ""] if diffs else []
     return ["## What each part of ours buys (val)", "",
             "Ours on the val windows (farneback) as configured, then with one part at a time switched to its "
@@ -459,6 +462,19 @@ P1 = ("position_1", "position error at step 1 (px)", 3)
 P20 = ("position_20", "position error at step 20 (px)", 2)
 
 
+DECIDES = "position.20"  # the selection rule's one criterion: the issue's goal, the step-20 position error
+
+
+def rule_picks(paired: dict) -> str | None:
+    """The selection rule on a val sweep's paired differences ({value: {statistic: difference}}, each other
+    value minus the configured one, as experiments.choices.paired gives them): the configured value stays
+    unless another's step-20 difference is `better` (its 95% interval below zero); then the best of those.
+    Step 1 and label accuracy are shown beside it and never decide: with one criterion, no value wins by
+    whichever of several statistics happens to favour it."""
+    better = {v: d[DECIDES]["value"] for v, d in paired.items() if d[DECIDES]["verdict"] == "better"}
+    return min(better, key=better.get) if better else None
+
+
 PAIRED_WHAT = ("ours' val position error at steps 1 and 20 (px), every setting's simulations together: each other "
                "value minus the configured one, 95% paired interval")
 
@@ -479,7 +495,10 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
            "`experiments/choices.py` (run after `make run`) measures the alternatives on the val split through the "
            "pipeline's own functions into `experiments/choices.json`"
            + (f" (last run at commit {ch['commit']})." if ch else "; it has not been run, so only the pipeline's "
-              "own val numbers are shown."), ""]
+              "own val numbers are shown.") + " The rule for a module constant or a part of ours "
+           "(`pipeline.report.rule_picks`): the configured value stays unless another value's val step-20 "
+           "position error is lower with its paired 95% interval excluding zero; step 1 and label accuracy are "
+           "shown and do not decide. Each sweep's row of paired intervals ends with what the rule does.", ""]
     rows = []
     flow_val = {s: (res.flow(s, "farneback") or {}).get("flow_epe", {}).get("val") for s in settings}
     scales = dict((ch or {}).get("farneback_scale", {}))
@@ -577,8 +596,11 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                          " / ".join(", ".join(fmt(got["settings"][s][v][key], digits) for v in values)
                                     for s in settings if s in got["settings"])])
         if got.get("paired"):
+            configured = next(v for v in values if v not in got["paired"])
+            picked = rule_picks(got["paired"])
             rows.append([f"{constant}; measured at {got['commit']})", PAIRED_WHAT,
-                         paired_cells(got["paired"], [v for v in values if v in got["paired"]])])
+                         paired_cells(got["paired"], [v for v in values if v in got["paired"]])
+                         + f"; the rule {'keeps ' + configured if picked is None else 'switches to ' + picked}"])
     for setting, flows in (ch or {}).get("detector_inputs", {}).items():
         for flow, r in flows.items():
             rows.append([f"training the CNN on our proposals only ({setting}, {flow})",

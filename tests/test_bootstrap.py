@@ -5,6 +5,7 @@ import numpy as np
 from pipeline.deanimate import Prediction
 from pipeline.evaluation import Score, bootstrap, timing
 from pipeline.metrics import mean_sd
+from pipeline.report import rule_picks
 
 
 def simulated_scores(rng, shift=0.0, sims=30):
@@ -94,3 +95,28 @@ def test_timing_is_paired_over_the_timed_windows():
     assert out["ours"]["mean"] == mean_sd(slow - 0.01)["mean"] and out["ours"]["windows"] == 24
     assert np.isclose(out["ours_minus_thesis"]["value"], -0.01) and out["ours_minus_thesis"]["verdict"] == "better"
     assert np.isclose(out["ours"]["breakdown"]["flow"], np.mean(slow - 0.01) / 2)
+
+
+def test_the_rule_switches_only_to_a_value_better_at_step_20(params):
+    """experiments.choices.paired on a sweep's per-simulation terms, then pipeline.evaluation.rule_picks: a value
+    that is better at step 20 only by noise, or better at step 1 alone, leaves the configured one in place."""
+    from experiments.choices import paired
+
+    def shifted(shift, steps=range(1, 21)):
+        scores = simulated_scores(np.random.default_rng(3))  # the same draws for every value
+        for score in scores:
+            for w in steps:
+                score.errors.pos[w] = [e + shift for e in score.errors.pos[w]]
+                score.errors.window_pos[w] = [e + shift for e in score.errors.window_pos[w]]
+        return [s.terms() for s in scores]
+
+    noise = [s.terms() for s in simulated_scores(np.random.default_rng(11))]  # another draw: no shift
+    sweep = {"configured": shifted(0.0), "worse": shifted(1.0), "noise": noise, "step 1 only": shifted(-1.0, [1])}
+    diffs = paired(sweep, "configured", params, "rule")
+    assert set(diffs) == {"worse", "noise", "step 1 only"}
+    assert diffs["step 1 only"]["position.1"]["verdict"] == "better"
+    assert diffs["noise"]["position.20"]["verdict"] == "no difference measured"
+    assert rule_picks(diffs) is None
+    sweep.update({"better": shifted(-1.0), "best": shifted(-2.0)})
+    diffs = paired(sweep, "configured", params, "rule")
+    assert diffs["better"]["position.20"]["verdict"] == "better" and rule_picks(diffs) == "best"
