@@ -454,8 +454,8 @@ def launch_share(params: dict, settings, values=(0.0, 0.25, 0.5, 0.75, 0.9, 1.0)
 def spynet_variants(params: dict) -> dict:
     """The SpyNet trainings `spynet_runs` compares: as configured, a quarter, half and twice the iterations at
     every level, twice the scale at a quarter of the iterations (a pair's training costs ~4x there), the
-    previous default's iterations (as many at the coarse levels, which learn nothing, as at the fine ones)
-    and the other learning-rate schedule."""
+    previous default's iterations (as many at the coarse levels, which learn nothing, as at the fine ones;
+    in proportion on another profile) and the other learning-rate schedule."""
     from pipeline.spynet import SCHEDULES
 
     tr = params["flow"]["spynet"]["train"]
@@ -464,8 +464,13 @@ def spynet_variants(params: dict) -> dict:
     out.update({f"iterations x{k:g}": {"iterations": [max(1, round(k * i)) for i in its]} for k in (0.25, 0.5, 2)})
     out["scale x2, iterations x0.25"] = {"scale": 2 * float(params["flow"]["spynet"]["scale"]),
                                          **out["iterations x0.25"]}
-    out["iterations 1600 x3, 1200 x3, schedule constant (the default until 2026-12)"] = {
-        "iterations": [1600] * 3 + [1200] * 3, "schedule": "constant"}
+    # The previous default: 1600 x3, 1200 x3 where the default profile now trains 4000 in all; on another profile
+    # (smoke's 14 iterations in all) in proportion, so that it measures the split there, not 600 times the training.
+    k = sum(its) / 4000
+    coarse, fine = max(1, round(1600 * k)), max(1, round(1200 * k))
+    out[f"iterations {coarse} x3, {fine} x3, schedule constant (the default until 2026-12"
+        + ("" if k == 1 else f", x{k:.3g} as this profile's iterations") + ")"] = {
+        "iterations": [coarse] * 3 + [fine] * 3, "schedule": "constant"}
     other = next(s for s in SCHEDULES if s != tr["schedule"])
     out[f"schedule {other}"] = {"schedule": other}
     return out

@@ -74,6 +74,15 @@ def copy_repo(dest: Path) -> Path:
     return dest
 
 
+def working_copy(repo: Path, dest: Path, cache: bool = True) -> Path:
+    """A copy of a DVC repo (its workspace, git history and, with `cache`, DVC's cache, which `dvc status`
+    and the run cache read) at `dest`: for a test that changes it, so that the session's smoke repo stays as
+    the pipeline left it."""
+    left = ["tmp"] if cache else ["tmp", "cache"]
+    return Path(shutil.copytree(repo, dest, symlinks=True,
+                                ignore=lambda folder, names: left if Path(folder).name == ".dvc" else []))
+
+
 @pytest.fixture(scope="session")
 def smoke_repo(tmp_path_factory) -> Path:
     """A copy of the project after `dvc exp run -S profile=smoke`: every stage's outputs, tiny."""

@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import ast
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 import yaml
 
-from tests.conftest import ROOT, stage_env
+from tests.conftest import ROOT, stage_env, working_copy
 
 UNDECLARED_PARAMS = ("parallel",)  # worker counts and backends: the same bits for any value (tests keep that)
 
@@ -106,9 +105,7 @@ def resolved(repo: Path) -> dict:
 def test_every_params_key_a_stage_reads_is_declared(smoke_repo, tmp_path):
     """Run one item of each stage (each flow method where the params differ by it) on the smoke outputs
     with only its declared params: it must finish."""
-    repo = tmp_path / "repo"
-    skip = lambda folder, names: ["cache", "tmp"] if Path(folder).name == ".dvc" else []  # noqa: E731
-    shutil.copytree(smoke_repo, repo, symlinks=True, ignore=skip)
+    repo = working_copy(smoke_repo, tmp_path / "repo", cache=False)
     params = yaml.safe_load((repo / "params.yaml").read_text())
     chosen = {}  # one item of each stage for each flow method: their code paths and params differ by it
     for name, (cmd, declared) in sorted(resolved(repo).items()):

@@ -11,7 +11,7 @@ import yaml
 from pipeline.dataset import load_simulation, sim_dirs
 from pipeline.flow import load_flow
 from stages.proposals import PROPOSAL_COLUMNS
-from tests.conftest import composed, stage_env
+from tests.conftest import composed, stage_env, working_copy
 
 SMOKE = composed(["profile=smoke"])
 
@@ -114,7 +114,8 @@ def test_retrained_spynet_is_the_same_spynet(repo):
     assert all(lv["loss"] > 0 and lv["coarser_flow_alone"] > 0 for lv in levels)
 
 
-def test_changing_lr_touches_only_train_evaluate_report(repo):
+def test_changing_lr_touches_only_train_evaluate_report(repo, tmp_path):
+    repo = working_copy(repo, tmp_path / "repo")
     subprocess.run(["git", "add", "-A"], cwd=repo, check=True, capture_output=True)
     subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "smoke"], cwd=repo,
                    check=True, capture_output=True)
@@ -184,7 +185,8 @@ def test_the_choices_experiment_measures_on_val(repo):
         spynet = out["spynet"]["settings"]
         assert set(spynet) == {"as configured", "iterations x0.25", "iterations x0.5", "iterations x2",
                                "scale x2, iterations x0.25",
-                               "iterations 1600 x3, 1200 x3, schedule constant (the default until 2026-12)",
+                               "iterations 6 x3, 4 x3, schedule constant (the default until 2026-12, x0.0035 as "
+                               "this profile's iterations)",
                                "schedule constant"}
         assert all(r["ms_per_pair"] > 0 and set(r["learned_levels"]) <= set(range(6)) for r in spynet.values())
         assert spynet["as configured"]["train_s"] is None and all(r["train_s"] > 0 for n, r in spynet.items()

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import signal
 import subprocess
 import threading
@@ -21,7 +20,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.conftest import stage_env
+from tests.conftest import stage_env, working_copy
 
 STAGES = ["generate@friction", "flow@friction-farneback", "proposals@friction-farneback",
           "train@friction-farneback-buffer_flow", "evaluate@friction-farneback-buffer_flow"]
@@ -41,9 +40,7 @@ def untimed(node):
 @pytest.fixture(scope="module")
 def repo(smoke_repo, tmp_path_factory):
     """A copy of the smoke repo, its DVC cache included, that these tests may damage."""
-    dest = tmp_path_factory.mktemp("faults") / "repo"
-    shutil.copytree(smoke_repo, dest, symlinks=True)
-    return dest
+    return working_copy(smoke_repo, tmp_path_factory.mktemp("faults") / "repo")
 
 
 def outs(repo, stage: str) -> dict:

@@ -92,8 +92,6 @@ def predict(args) -> None:
     pin(params["cpu"])  # before numpy, OpenCV and torch load: the arithmetic of the stages (pipeline/cpu.py)
     from pipeline.atomic import atomic_dir
     from pipeline.camera import Camera
-    from pipeline.cnn import load_checkpoint
-    from pipeline.deanimate import Deanimator, inference_threads
     from pipeline.footage import (background, crop_for, is_plain_white, launched, load_camera, on_white,
                                   predict_windows, read_frames, read_image, undistort, video_fps)
     from pipeline.errors import ConfigError, DataError
@@ -121,6 +119,9 @@ def predict(args) -> None:
     model = args.model or paths.model(args.setting, FLOW, args.input_kind)
     if args.model is None and not model.is_file():
         raise DataError(f"{model}: missing; `make run` here trains it, or pass --model")
+    from pipeline.cnn import load_checkpoint  # torch: after the options and files that need none are checked
+    from pipeline.deanimate import Deanimator, inference_threads
+
     cnn, meta = load_checkpoint(model, args.setting, args.input_kind)
     meta = crop_for(meta, camera, Camera.from_params(params["camera"], params["world"]))
     inference_threads(int(params["cpu"]["threads"]))
