@@ -26,7 +26,7 @@ from pipeline.atomic import write_text  # noqa: E402
 from pipeline.cnn import load_checkpoint  # noqa: E402
 from pipeline.cnn_inputs import MAIN_INPUT, flow_channels  # noqa: E402
 from pipeline.dataset import load_info, load_simulation, sim_dirs  # noqa: E402
-from pipeline.deanimate import PARTS  # noqa: E402
+from pipeline.deanimate import ESTIMATORS, PARTS  # noqa: E402
 from pipeline.evaluation import contact_speed  # noqa: E402
 from pipeline.flow import downscale_flow, ground_truth_flow, upscale_flows  # noqa: E402
 from pipeline.motion import COLLISION  # noqa: E402
@@ -34,6 +34,7 @@ from pipeline.scene import label_table  # noqa: E402
 
 OUT = Path("experiments/choices.json")
 SPLIT = "val"
+OURS = ("ours",)  # the estimators a sweep scores: it reads ours alone (the ablation's configured row reads both)
 # What each choice's paired interval covers (pipeline.evaluation.STATISTICS): a difference is a win only where
 # its interval excludes zero.
 PAIRED = ("label_accuracy", "position.1", "position.20")
@@ -272,7 +273,8 @@ def calibration(params: dict, settings) -> dict:
         for on in (False, True):
             p = copy.deepcopy(params)
             p["evaluate"]["calibrate"] = on
-            scores, _, mm, _ = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            scores, _, mm, _ = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False,
+                                              estimators=OURS)
             m = scores["ours"].metrics(mm)
             out[setting][str(on).lower()] = {"recon_mse": m["recon_mse"], "miou": m["detection"]["miou"],
                                              "position_20": m["position_error"]["20"]["mean"],
@@ -292,7 +294,8 @@ def spin_choice(params: dict, settings) -> dict:
         for spin in SPINS:
             p = copy.deepcopy(params)
             p["evaluate"]["spin"] = spin
-            scores, _, mm, _ = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            scores, _, mm, _ = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False,
+                                              estimators=OURS)
             m = scores["ours"].metrics(mm)
             out[setting][spin] = {"position_1": m["position_error"]["1"]["mean"],
                                   "position_20": m["position_error"]["20"]["mean"],
@@ -320,7 +323,8 @@ def ablation(params: dict, settings) -> dict:
             p = copy.deepcopy(params)
             if part != "ours":  # its other choice: the thesis's, or for a part where ours is the thesis's, ours'
                 p["evaluate"][part] = next(c for c in PARTS[part] if c != params["evaluate"][part])
-            scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+            scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False,
+                                                  estimators=ESTIMATORS if part == "ours" else OURS)
             out[setting][part] = {**row(scores["ours"].metrics(mm)), **({"value": p["evaluate"][part]} if part in PARTS else {})}
             pooled.setdefault(part, []).extend(terms["ours"])
             if part == "ours":
@@ -347,7 +351,8 @@ def module_constant(params: dict, settings, module: str, name: str, values, row)
             setattr(mod, name, value)
             stages.evaluate._DEANIMATORS.clear()  # a Replay holds SLIDING_BAND
             for setting in settings:
-                scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+                scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False,
+                                                      estimators=OURS)
                 out.setdefault(setting, {})[str(value)] = row(scores["ours"].metrics(mm))
                 pooled.setdefault(str(value), []).extend(terms["ours"])
     finally:

@@ -33,8 +33,9 @@ from stages.common import parallel_map, stage_args, worker_threads
 _DEANIMATORS: dict = {}  # per process: a worker scores many simulations with the same networks
 
 
-def deanimators(params: dict, setting: str, flow: str, input_name: str, info: dict) -> dict[str, Deanimator]:
-    """Both estimators' de-animators for a simulation's camera, built once per process."""
+def deanimators(params: dict, setting: str, flow: str, input_name: str, info: dict,
+                 estimators=ESTIMATORS) -> dict[str, Deanimator]:
+    """The estimators' de-animators for a simulation's camera, built once per process."""
     key = (setting, flow, input_name, json.dumps(info["camera"], sort_keys=True), int(info["fps"]),
            json.dumps(params, sort_keys=True))  # a caller may score other params in the same workers
     if key not in _DEANIMATORS:
@@ -43,7 +44,7 @@ def deanimators(params: dict, setting: str, flow: str, input_name: str, info: di
         camera = Camera.from_json(info["camera"])
         _DEANIMATORS[key] = {est: Deanimator(cnn, meta, params, camera, int(info["fps"]), flow, est, spynet)
                              for est in ESTIMATORS}
-    return _DEANIMATORS[key]
+    return {est: _DEANIMATORS[key][est] for est in estimators}
 
 
 def sim_windows(params: dict, setting: str, split: str, sim_dir: Path):
@@ -57,12 +58,13 @@ def sim_windows(params: dict, setting: str, split: str, sim_dir: Path):
     return sim, dict(zip(ids, sim.frames)), [int(t) for t in starts]
 
 
-def sim_scores(sim_dir: Path, params: dict, setting: str, flow: str, input_name: str, split: str) -> dict[str, Score]:
+def sim_scores(sim_dir: Path, params: dict, setting: str, flow: str, input_name: str, split: str,
+               estimators=ESTIMATORS) -> dict[str, Score]:
     """{estimator: Score} over one simulation's windows (a worker's job)."""
     inference_threads(worker_threads(params))
     q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
     sim, frames, starts = sim_windows(params, setting, split, sim_dir)
-    dean = deanimators(params, setting, flow, input_name, load_info(sim_dir))
+    dean = deanimators(params, setting, flow, input_name, load_info(sim_dir), estimators)
     scores = {est: Score(future) for est in dean}
     for t in starts:
         score_window(scores, dean, sim, frames, t, q, future)
@@ -73,22 +75,25 @@ def seed_for(params: dict, *names: str) -> int:
     return zlib.crc32("/".join([str(params["seed"]), *names]).encode())
 
 
-def evaluate_split(params: dict, setting: str, flow: str, input_name: str, split: str, progress: bool = True):
+def evaluate_split(params: dict, setting: str, flow: str, input_name: str, split: str, progress: bool = True,
+                   estimators=ESTIMATORS):
     """One split: ({estimator: merged Score}, the paired bootstrap over its simulations, mm per pixel,
-    {estimator: [each simulation's Score.terms()]}: what another pairing (experiments.choices) resamples)."""
+    {estimator: [each simulation's Score.terms()]}: what another pairing (experiments.choices) resamples).
+    `estimators`: a subset scores each of them as the whole set does (experiments.choices scores ours alone
+    where it reads ours alone)."""
     root = paths.sims(setting, split)
     dirs = sim_dirs(root)
     if not dirs:
         raise DataError(f"{root}: no {split} simulations")
-    jobs = [(d, params, setting, flow, input_name, split) for d in dirs]
+    jobs = [(d, params, setting, flow, input_name, split, tuple(estimators)) for d in dirs]
     future = int(params["buffer"]["future"])
-    merged = {est: Score(future) for est in ESTIMATORS}
-    terms = {est: [] for est in ESTIMATORS}
+    merged = {est: Score(future) for est in estimators}
+    terms = {est: [] for est in estimators}
     for scores in parallel_map(sim_scores, jobs, params["parallel"], f"evaluate {setting}/{flow}/{split}", progress):
         for est, score in scores.items():
             terms[est].append(score.terms())
             merged[est].merge(score)
-    if not merged[ESTIMATORS[0]].recon:
+    if not merged[estimators[0]].recon:
         raise DataError(f"{root}: no windows to evaluate")
     draws = int(params["evaluate"]["bootstrap"])
     compare = bootstrap(terms, draws, seed_for(params, setting, flow, input_name, split))

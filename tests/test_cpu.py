@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -35,11 +36,13 @@ class Running(NamedTuple):
 
 
 def start_probe(isa: str, *options: str, emulated: bool = False, env: dict | None = None) -> Running:
+    """The emulated probe runs niced: it takes the core the tests beside it leave idle, not one they wait for."""
     cmd = [sys.executable, "-m", "tests.cpu_probe", isa, *options]
     if emulated:
         cmd = ["valgrind", "--tool=none", "-q", *cmd]
     out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
-    return Running(subprocess.Popen(cmd, cwd=ROOT, env={**stage_env(), **(env or {})}, stdout=out, stderr=err), out, err)
+    return Running(subprocess.Popen(cmd, cwd=ROOT, env={**stage_env(), **(env or {})}, stdout=out, stderr=err,
+                                    preexec_fn=(lambda: os.nice(10)) if emulated else None), out, err)
 
 
 def probe_result(running: Running) -> tuple[dict, str]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import ast
 import re
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -96,28 +97,59 @@ def restricted(params: dict, declared: list[str]) -> dict:
 
 
 def resolved(repo: Path) -> dict:
-    """Each stage item DVC runs in the smoke repo: name -> (command, declared params), from dvc.lock."""
+    """Each stage item DVC runs in the smoke repo: name -> (command, declared params, deps, outs), from dvc.lock."""
     lock = yaml.safe_load((repo / "dvc.lock").read_text())["stages"]
-    return {name: (entry["cmd"], sorted(entry.get("params", {}).get("params.yaml", {})))
+    return {name: (entry["cmd"], sorted(entry.get("params", {}).get("params.yaml", {})),
+                   [d["path"] for d in entry.get("deps", [])], [o["path"] for o in entry.get("outs", [])])
             for name, entry in lock.items()}
+
+
+def waves(items: dict) -> list[list[str]]:
+    """The items ({name: (deps, outs)}) in rounds: none reads what another in its round writes (DVC keeps
+    outputs apart), and each runs after the items whose outputs it reads."""
+    def overlap(a, b):  # one path is the other or holds it
+        return a == b or a.startswith(b.rstrip("/") + "/") or b.startswith(a.rstrip("/") + "/")
+
+    left, rounds = dict(items), []
+    while left:
+        ready = sorted(n for n, (deps, _) in left.items()
+                       if not any(overlap(d, o) for m, (_, outs) in left.items() if m != n for d in deps for o in outs))
+        assert ready, f"a cycle among {sorted(left)}"
+        rounds.append(ready)
+        for n in ready:
+            del left[n]
+    return rounds
 
 
 def test_every_params_key_a_stage_reads_is_declared(smoke_repo, tmp_path):
     """Run one item of each stage (each flow method where the params differ by it) on the smoke outputs
-    with only its declared params: it must finish."""
+    with only its declared params: it must finish. Items that do not read each other's outputs run two at a
+    time (most of a stage item's time on smoke is importing torch and starting workers)."""
     repo = working_copy(smoke_repo, tmp_path / "repo", cache=False)
     params = yaml.safe_load((repo / "params.yaml").read_text())
+    items = resolved(repo)
     chosen = {}  # one item of each stage for each flow method: their code paths and params differ by it
-    for name, (cmd, declared) in sorted(resolved(repo).items()):
+    for name in sorted(items):
         flow = next((f for f in ("farneback", "spynet") if f in name.split("@")[-1].split("-")), None)
-        chosen.setdefault((name.split("@")[0], flow), (name, cmd, declared))
-    failures = []
-    for name, cmd, declared in chosen.values():
+        chosen.setdefault((name.split("@")[0], flow), name)
+
+    def run(name):
+        cmd, declared = items[name][:2]
         path = repo / f"params-{name.replace('@', '-')}.yaml"
         path.write_text(yaml.safe_dump(restricted(params, declared), sort_keys=False))
         result = subprocess.run([*cmd.split(), "--params", path.name], cwd=repo, env=stage_env(),
                                 capture_output=True, text=True)
-        if result.returncode:
-            lines = [line for line in result.stderr.splitlines() if line.strip()]
-            failures.append(f"{name}: {lines[-1] if lines else result.returncode}")
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        return f"{name}: {lines[-1] if lines else result.returncode}" if result.returncode else None
+
+    failures = []
+    with ThreadPoolExecutor(2) as pool:
+        for names in waves({n: items[n][2:] for n in chosen.values()}):
+            failures += [f for f in pool.map(run, names) if f]
     assert not failures, "stages read params that dvc.yaml does not declare:\n" + "\n".join(failures)
+
+
+def test_the_rounds_keep_each_item_after_what_it_reads():
+    rounds = waves({"a": ([], ["data/a"]), "b": (["data/a/x"], ["data/b"]), "c": (["data/a"], ["data/c"]),
+                    "d": (["data/b", "data/c"], ["out"]), "e": (["data/ab"], ["data/e"]), "f": (["data"], ["report"])})
+    assert rounds == [["a", "e"], ["b", "c"], ["d", "f"]]

@@ -167,6 +167,20 @@ def test_evaluate_scores_the_same_on_one_worker(repo, tmp_path):
             path.write_bytes(old)
 
 
+def test_ours_scores_the_same_without_the_thesis_beside_it(repo, monkeypatch):
+    """experiments.choices scores ours alone where it reads ours alone: every sum and metric as beside the
+    thesis's estimator."""
+    from stages.evaluate import evaluate_split
+
+    monkeypatch.chdir(repo)
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    both, _, mm, both_terms = evaluate_split(params, "friction", "farneback", "buffer_flow", "val", progress=False)
+    alone, _, _, alone_terms = evaluate_split(params, "friction", "farneback", "buffer_flow", "val", progress=False,
+                                              estimators=("ours",))
+    assert set(alone) == set(alone_terms) == {"ours"} and alone_terms["ours"] == both_terms["ours"]
+    assert json.dumps(alone["ours"].metrics(mm), sort_keys=True) == json.dumps(both["ours"].metrics(mm), sort_keys=True)
+
+
 def test_the_choices_experiment_measures_on_val(repo):
     """experiments/choices.py runs on the pipeline's outputs and writes what the report's protocol section reads."""
     path = repo / "experiments" / "choices.json"
