@@ -83,6 +83,16 @@ def working_copy(repo: Path, dest: Path, cache: bool = True) -> Path:
                                 ignore=lambda folder, names: left if Path(folder).name == ".dvc" else []))
 
 
+@pytest.fixture
+def environ_kept():
+    """os.environ as it was before the test, put back after it: for a test that runs code which sets this
+    process's environment (a CPU pin, the workers' OpenMP policy), which the later tests' subprocesses inherit."""
+    before = dict(os.environ)
+    yield
+    os.environ.clear()
+    os.environ.update(before)
+
+
 @pytest.fixture(scope="session")
 def smoke_repo(tmp_path_factory) -> Path:
     """A copy of the project after `dvc exp run -S profile=smoke`: every stage's outputs, tiny."""

@@ -1,10 +1,7 @@
 """The uncertainty of every scored number: per-simulation sums, the paired bootstrap over simulations."""
 
-import os
-
 import numpy as np
 
-from pipeline.cpu import environment
 from pipeline.deanimate import Prediction
 from pipeline.evaluation import Score, bootstrap, timing
 from pipeline.metrics import mean_sd
@@ -100,17 +97,10 @@ def test_timing_is_paired_over_the_timed_windows():
     assert np.isclose(out["ours"]["breakdown"]["flow"], np.mean(slow - 0.01) / 2)
 
 
-def test_the_rule_switches_only_to_a_value_better_at_step_20(params):
+def test_the_rule_switches_only_to_a_value_better_at_step_20(params, environ_kept):
     """experiments.choices.paired on a sweep's per-simulation terms, then pipeline.report.rule_picks: a value
     that is better at step 20 only by noise, or better at step 1 alone, leaves the configured one in place."""
-    # experiments.choices pins the CPU as it loads (os.environ, which the later tests' probes and stages
-    # inherit): this process's environment is put back after the import
-    pinned = set(environment(params["cpu"]))
-    before = {key: os.environ[key] for key in pinned if key in os.environ}
-    from experiments.choices import paired
-    for key in pinned:
-        os.environ.pop(key, None)
-    os.environ.update(before)
+    from experiments.choices import paired  # it pins the CPU in os.environ as it loads (environ_kept)
 
     def shifted(shift, steps=range(1, 21)):
         scores = simulated_scores(np.random.default_rng(3))  # the same draws for every value

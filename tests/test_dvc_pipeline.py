@@ -167,7 +167,7 @@ def test_evaluate_scores_the_same_on_one_worker(repo, tmp_path):
             path.write_bytes(old)
 
 
-def test_ours_scores_the_same_without_the_thesis_beside_it(repo, monkeypatch):
+def test_ours_scores_the_same_without_the_thesis_beside_it(repo, monkeypatch, environ_kept):
     """experiments.choices scores ours alone where it reads ours alone: every sum and metric as beside the
     thesis's estimator."""
     from stages.evaluate import evaluate_split
