@@ -441,6 +441,15 @@ def wall_or_collision(params: dict, settings) -> dict:
                            _spin_and_steps)
 
 
+def early_bounce(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.EARLY_BOUNCE` (a wall bounce so soon after the launch that playing it
+    would start before the launch: not played, or played from the launch): the spin errors at t+q and the
+    position errors, each setting."""
+    from pipeline.deanimate import EARLY_BOUNCES
+
+    return module_constant(params, settings, "pipeline.deanimate", "EARLY_BOUNCE", EARLY_BOUNCES, _spin_and_steps)
+
+
 def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
     """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
     not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
@@ -487,7 +496,7 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "accel_sd": accel_sd, "bounce_frames": bounce_frames, "bounce_iterations": bounce_iterations,
         "spin_braking": spin_braking, "through": through,
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
-        "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision,
+        "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision, "early_bounce": early_bounce,
         "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
         "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)}}
 

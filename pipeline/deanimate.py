@@ -94,6 +94,23 @@ WALL_OR_COLLISION = "nearer"
 WALL_SPINS = ("replay", "none")
 WALL_SPIN = "replay"
 WALL_ITERATIONS = 1
+# A wall bounce so soon after the launch that `fit_bounces` and `wall_spins` would start playing it before the
+# launch (ceil(tau) + 1 frames before t+q, tau the frames since the bounce): "skip", not played (the sphere keeps
+# the launch spin of one that met nothing); "launch", played from the launch itself, where the sphere has no spin
+# (one launched near a wall, heading for it). On val, "launch" lowers the vertical spin error in every setting
+# but not the step-20 error (experiments/choices.json, "early_bounce").
+EARLY_BOUNCES = ("skip", "launch")
+EARLY_BOUNCE = "skip"
+
+
+def bounce_start(tau: float, launched: float, least: int = 1) -> int | None:
+    """The frames before t+q to play a bounce `tau` frames back from: ceil(tau) + 1 (at least `least`), or the
+    launch, `launched` frames back, where that would precede it (EARLY_BOUNCE); None where the bounce precedes
+    the launch (the path back along the velocity met something else), or where EARLY_BOUNCE skips the bounce."""
+    if EARLY_BOUNCE == "skip" and tau + 2 >= launched or tau >= launched:
+        return None
+    start = max(int(np.ceil(tau)) + 1, least)
+    return min(start, int(round(launched))) if np.isfinite(launched) else start
 
 
 @dataclass
@@ -203,7 +220,8 @@ def check_choices() -> None:
     """ValueError naming a module choice of `Deanimator.motion` set (by a sweep) to none of its choices."""
     for name, value, choices in (("SPIN_BRAKING", SPIN_BRAKING, BRAKINGS), ("THROUGH", THROUGH, THROUGHS),
                                  ("REPLAY_START", REPLAY_START, REPLAY_STARTS), ("WALL_SPIN", WALL_SPIN, WALL_SPINS),
-                                 ("WALL_OR_COLLISION", WALL_OR_COLLISION, WALL_OR_COLLISIONS)):
+                                 ("WALL_OR_COLLISION", WALL_OR_COLLISION, WALL_OR_COLLISIONS),
+                                 ("EARLY_BOUNCE", EARLY_BOUNCE, EARLY_BOUNCES)):
         if value not in choices:
             raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
 
@@ -393,11 +411,12 @@ class Deanimator:
             if wall is None:
                 continue
             tau, axis, contact = wall
-            if tau <= BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
+            m = bounce_start(tau, elapsed * fps)
+            if tau <= BOUNCE_FRAMES or m is None:
                 continue
             before = velocities[i].copy()
             before[axis] *= -7 / (5 * e - 2)
-            starts.append((i, int(np.ceil(tau)) + 1, tau, contact, before))
+            starts.append((i, m, tau, contact, before))
         if not starts:
             return out, played
         idx = np.array([i for i, _, _, _, _ in starts])
@@ -456,9 +475,9 @@ class Deanimator:
             if wall is None:
                 continue
             tau, axis, contact = wall
-            if tau > BOUNCE_FRAMES or tau + 2 >= elapsed * fps:
+            m = bounce_start(tau, elapsed * fps, 3)
+            if tau > BOUNCE_FRAMES or m is None:
                 continue
-            m = max(int(np.ceil(tau)) + 1, 3)
             guesses = []
             for factor in (1 / e, 7 / (5 * e - 2)):  # the normal speed after the bounce, or once rolling again
                 before = velocities[i].copy()

@@ -462,6 +462,46 @@ def test_ours_reads_the_spin_about_the_vertical_that_an_earlier_wall_left(tmp_pa
     assert spin_about_vertical() == 0.0
 
 
+@pytest.mark.parametrize("speed, angle, gap, t", [(1.5, 45, 0.05, 4), (2.0, 30, 0.06, 4), (2.0, 45, 0.08, 3)])
+def test_ours_plays_a_bounce_right_after_the_launch_from_the_launch(tmp_path, monkeypatch, speed, angle, gap, t):
+    """A sphere launched without spin `gap` m from a wall and heading for it bounces off it between frames 1 and
+    2, more than BOUNCE_FRAMES frames before t+q, but too soon after the launch for a play from ceil(tau) + 1
+    frames back. With EARLY_BOUNCE "launch" ours plays it from the launch: the spin about the vertical that the
+    wall left is within 12% of PyBullet's (2-10% measured); "skip" leaves it at zero."""
+    params = composed()
+    w = params["world"]
+    r, half = float(w["radii"][1]), float(w["box_size"]) / 2
+    ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=r, mass=float(w["masses"][1]),
+                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
+                spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
+    cam = Camera.from_params(params["camera"], w)
+    v = speed * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle)), 0.0])
+    with World(w, cam, [ball], 30, 0) as world:
+        world.reset([[half - r - gap, -0.3, r]], [v], np.zeros((1, 3)))
+        states = [world.state()[0]]
+        for _ in range(t + 3):
+            world.step_frame()
+            states.append(world.state()[0])
+    states = np.stack(states)
+    assert int(np.argmax(np.diff(states[:, 7]) < -0.3 * speed)) == 1  # it bounced between frames 1 and 2
+    q = 3
+    truth = states[t + q]
+    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
+    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+
+    def spin_about_vertical():
+        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
+        return d.motion(circles, [ball], truth[None, 7:10].copy(), t + 1)[1][0, 2]
+
+    z = truth[12]
+    assert abs(z) > 5.0
+    monkeypatch.setattr("pipeline.deanimate.EARLY_BOUNCE", "launch")
+    assert abs(spin_about_vertical() - z) < 0.12 * abs(z), (spin_about_vertical(), z)
+    monkeypatch.setattr("pipeline.deanimate.EARLY_BOUNCE", "skip")
+    assert spin_about_vertical() == 0.0
+
+
 @pytest.mark.parametrize("friction", [0, 1])
 def test_launch_deceleration_is_pybullets_sliding_sphere(friction):
     """A sphere launched without spin slides, then rolls: the second difference of its last three centres that
