@@ -695,8 +695,8 @@ def markdown(params: dict, res, published: dict) -> str:
 
 def figures_section(params: dict, flow: str) -> list[str]:
     return ["", "## Figures", "",
-            "Position and velocity error against the future step over spheres (Figs 5.1, 5.2): the median (thick), "
-            "the band from the 10th to the 90th percentile, and the mean (thin):", "",
+            "Position and velocity error against the future step over spheres (Figs 5.1, 5.2), a row per flow: "
+            "each estimator's median (thick), the band from the 10th to the 90th percentile, and the mean (dashed):", "",
             "![position error](figures/position_error.png)", "", "![velocity error](figures/velocity_error.png)", "",
             f"Actual and predicted frames at t+q+{', '.join(STEPS)} for a fresh 7-sphere test scene per "
             f"setting, our estimator with {flow} flow (Fig 5.3):", "", "![qualitative](figures/qualitative.png)", "",
@@ -859,33 +859,41 @@ def worse_than_thesis(params: dict, res, thesis: dict) -> list[str]:
 
 
 def error_figure(params: dict, res, key: str, ylabel: str, path: Path) -> None:
-    """Figs 5.1 / 5.2: error vs future step, one panel per setting, per flow and estimator the median with its
-    10-90% band and the mean as a thin line (mean ± SD bars would run below zero: the errors have a heavy tail)."""
+    """Figs 5.1 / 5.2: error vs future step, a panel per flow (rows) and setting (columns), each estimator's
+    median with its 10-90% band and its mean as a thin line (mean ± SD bars would run below zero: the errors have
+    a heavy tail); one estimator pair a panel, so that neither band hides the other's."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
-    settings = params["grid"]["settings"]
-    fig, axes = plt.subplots(1, len(settings), figsize=(4 * len(settings), 3.4), sharey=True, squeeze=False)
-    for ax, s in zip(axes[0], settings):
-        for flow in params["grid"]["flows"]:
+    settings, flows = params["grid"]["settings"], params["grid"]["flows"]
+    colours = {e: f"C{k}" for k, e in enumerate(ESTIMATORS)}
+    fig, axes = plt.subplots(len(flows), len(settings), figsize=(4 * len(settings), 2.9 * len(flows) + 0.5),
+                             sharex=True, sharey=True, squeeze=False)
+    for row, flow in zip(axes, flows):
+        for ax, s in zip(row, settings):
             for e in ESTIMATORS:
                 rows = res.steps(s, flow, estimator=e)
                 if not rows:
                     continue
-                step = [r["step"] for r in rows]
-                style = "-" if e == "ours" else "--"
-                line, = ax.plot(step, [r[f"{key}_median"] for r in rows], style, label=f"{flow} {e} median")
+                step, c = [r["step"] for r in rows], colours[e]
                 ax.fill_between(step, [r[f"{key}_p10"] for r in rows], [r[f"{key}_p90"] for r in rows],
-                                color=line.get_color(), alpha=0.15, linewidth=0)
-                ax.plot(step, [r[f"{key}_error"] for r in rows], style, color=line.get_color(), linewidth=0.7,
-                        alpha=0.7)
-        ax.set_title(s)
+                                color=c, alpha=0.18, linewidth=0)
+                ax.plot(step, [r[f"{key}_median"] for r in rows], color=c, linewidth=2)
+                ax.plot(step, [r[f"{key}_error"] for r in rows], color=c, linewidth=0.9, linestyle="--")
+            ax.set_title(f"{s}, {flow}", fontsize=10)
+            ax.grid(alpha=0.3)
+        row[0].set_ylabel(ylabel)
+    for ax in axes[-1]:
         ax.set_xlabel("future step")
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel(ylabel)
-    axes[0][-1].legend(fontsize=7)
-    fig.tight_layout()
+    handles = [h for e in ESTIMATORS for h in (Line2D([], [], color=colours[e], linewidth=2, label=f"{e}: median"),
+                                               Line2D([], [], color=colours[e], linewidth=0.9, linestyle="--",
+                                                      label=f"{e}: mean"),
+                                               Patch(color=colours[e], alpha=0.18, label=f"{e}: 10-90%"))]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
