@@ -419,6 +419,40 @@ def test_a_collision_the_replay_does_not_carry_is_also_fitted_as_a_bounce(tmp_pa
     assert errors()[1] > 3 * size
 
 
+def middle_sphere(params: dict) -> tuple[Ball, Camera]:
+    """A sphere of the world's middle radius and mass, the lower rolling friction, and the camera."""
+    w = params["world"]
+    ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=float(w["radii"][1]), mass=float(w["masses"][1]),
+                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
+                spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
+    return ball, Camera.from_params(params["camera"], w)
+
+
+def played(params: dict, cam: Camera, ball: Ball, x: float, v: np.ndarray, spin: np.ndarray, frames: int):
+    """The sphere's states (frames + 1, 13) played in PyBullet at 30 fps from (x, -0.3) on the floor."""
+    with World(params["world"], cam, [ball], 30, 0) as world:
+        world.reset([[x, -0.3, ball.radius]], [v], spin)
+        states = [world.state()[0]]
+        for _ in range(frames):
+            world.step_frame()
+            states.append(world.state()[0])
+    return np.stack(states)
+
+
+def vertical_spin_read(tmp_path, params: dict, cam: Camera, ball: Ball, states: np.ndarray, t: int, first: int, q=3):
+    """The sphere's true state at t+q, and a call giving ours' spin about the vertical there (`Deanimator.motion`
+    on the true buffer circles and velocity, `first` frames after the launch) under the module constants then."""
+    truth, r = states[t + q], ball.radius
+    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
+    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+
+    def read() -> float:
+        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
+        return d.motion(circles, [ball], truth[None, 7:10].copy(), first)[1][0, 2]
+    return truth, read
+
+
 @pytest.mark.parametrize("speed, angle, since", [(1.5, 45, 6), (1.0, 30, 10), (2.0, 60, 6)])
 def test_ours_reads_the_spin_about_the_vertical_that_an_earlier_wall_left(tmp_path, monkeypatch, speed, angle, since):
     """A sphere rolling into a wall at `angle` to it bounced `since` frames before t+q (more than BOUNCE_FRAMES, so
@@ -427,32 +461,13 @@ def test_ours_reads_the_spin_about_the_vertical_that_an_earlier_wall_left(tmp_pa
     says, rescaled (WALL_ITERATIONS, 1) to the velocity seen: within 5% of PyBullet's spin (0.8-3.4% measured);
     not rescaled (0) it is 24-37% off, and without it (WALL_SPIN "none") the spin is zero."""
     params = composed()
-    w = params["world"]
-    r, half = float(w["radii"][1]), float(w["box_size"]) / 2
-    ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=r, mass=float(w["masses"][1]),
-                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
-                spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
-    cam = Camera.from_params(params["camera"], w)
+    half = float(params["world"]["box_size"]) / 2
     v = speed * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle)), 0.0])
-    with World(w, cam, [ball], 30, 0) as world:
-        world.reset([[half - 0.35, -0.3, r]], [v], rolling_spin(v[None], r))
-        states = [world.state()[0]]
-        for _ in range(30):
-            world.step_frame()
-            states.append(world.state()[0])
-    states = np.stack(states)
+    ball, cam = middle_sphere(params)
+    r = ball.radius
+    states = played(params, cam, ball, half - 0.35, v, rolling_spin(v[None], r), 30)
     bounce = int(np.argmax(np.diff(states[:, 7]) < -0.3 * speed))  # the frame before the one it bounced in
-    q = 3
-    t = bounce + since - q
-    truth = states[t + q]
-    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
-    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
-    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
-
-    def spin_about_vertical():
-        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
-        return d.motion(circles, [ball], truth[None, 7:10].copy(), 40)[1][0, 2]
-
+    truth, spin_about_vertical = vertical_spin_read(tmp_path, params, cam, ball, states, bounce + since - 3, 40)
     z = truth[12]
     assert abs(z) > 0.3 * np.abs(rolling_spin(truth[None, 7:10], r)).max()
     assert abs(spin_about_vertical() - z) < 0.05 * abs(z), (spin_about_vertical(), z)
@@ -469,31 +484,12 @@ def test_ours_plays_a_bounce_right_after_the_launch_from_the_launch(tmp_path, mo
     frames back. With EARLY_BOUNCE "launch" ours plays it from the launch: the spin about the vertical that the
     wall left is within 12% of PyBullet's (2-10% measured); "skip" leaves it at zero."""
     params = composed()
-    w = params["world"]
-    r, half = float(w["radii"][1]), float(w["box_size"]) / 2
-    ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=r, mass=float(w["masses"][1]),
-                rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
-                spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
-    cam = Camera.from_params(params["camera"], w)
+    half = float(params["world"]["box_size"]) / 2
     v = speed * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle)), 0.0])
-    with World(w, cam, [ball], 30, 0) as world:
-        world.reset([[half - r - gap, -0.3, r]], [v], np.zeros((1, 3)))
-        states = [world.state()[0]]
-        for _ in range(t + 3):
-            world.step_frame()
-            states.append(world.state()[0])
-    states = np.stack(states)
+    ball, cam = middle_sphere(params)
+    states = played(params, cam, ball, half - ball.radius - gap, v, np.zeros((1, 3)), t + 3)
     assert int(np.argmax(np.diff(states[:, 7]) < -0.3 * speed)) == 1  # it bounced between frames 1 and 2
-    q = 3
-    truth = states[t + q]
-    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
-    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
-    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
-
-    def spin_about_vertical():
-        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
-        return d.motion(circles, [ball], truth[None, 7:10].copy(), t + 1)[1][0, 2]
-
+    truth, spin_about_vertical = vertical_spin_read(tmp_path, params, cam, ball, states, t, t + 1)
     z = truth[12]
     assert abs(z) > 5.0
     monkeypatch.setattr("pipeline.deanimate.EARLY_BOUNCE", "launch")
