@@ -21,7 +21,6 @@ from pipeline.dataset import load_info, load_simulation, sim_dirs
 from pipeline.errors import ConfigError, DataError
 from pipeline.flow import FLOW_METHODS, endpoint_errors, farneback, gray, ground_truth_flow, save_flow, spynet_flows
 from pipeline.scene import FLOW_SPLITS, SCORED_SPLITS, check_setting
-from pipeline.spynet import load_checkpoint
 from pipeline.windows import buffer_pairs, window_starts
 from stages import paths
 from stages.common import parallel_map, stage_args
@@ -131,7 +130,11 @@ def main(argv: list[str]) -> None:
     args, params = stage_args(__doc__, argv, "setting", "flow")
     check_setting(args.setting)
     check(params, args.flow)
-    model = load_checkpoint(paths.SPYNET) if args.flow == "spynet" else None
+    model = None
+    if args.flow == "spynet":  # torch loads for SpyNet alone: Farnebäck's items and their workers start ~3 s sooner
+        from pipeline.spynet import load_checkpoint
+
+        model = load_checkpoint(paths.SPYNET)
     metrics = flow_setting(params, args.setting, args.flow, paths.sims(args.setting),
                            paths.flows(args.setting, args.flow), model)
     write_text(paths.flow_metrics(args.setting, args.flow), json.dumps(metrics, indent=2) + "\n")
