@@ -107,7 +107,7 @@ def bounce_start(tau: float, launched: float, least: int = 1) -> int | None:
     """The frames before t+q to play a bounce `tau` frames back from: ceil(tau) + 1 (at least `least`), or the
     launch, `launched` frames back, where that would precede it (EARLY_BOUNCE); None where the bounce precedes
     the launch (the path back along the velocity met something else), or where EARLY_BOUNCE skips the bounce."""
-    if EARLY_BOUNCE == "skip" and tau + 2 >= launched or tau >= launched:
+    if (EARLY_BOUNCE == "skip" and tau + 2 >= launched) or tau >= launched:
         return None
     start = max(int(np.ceil(tau)) + 1, least)
     return min(start, int(round(launched))) if np.isfinite(launched) else start

@@ -10,7 +10,9 @@ with the estimator's labels (`gt_state_cnn_labels`: for ours, the CNN weighed by
 the size and the colour), and from the estimator's own state with each matched sphere's true
 spin (`estimate_true_spin`) or only its true horizontal spin (`estimate_true_horizontal_spin`:
 the spin about the vertical axis stays the estimator's, which a top view of a plain sphere cannot
-see): what the estimator's spin costs, and the part of it no view from above can recover.
+see): what the estimator's spin costs, and the part of it no view from above can recover; and from
+the estimator's own state with each matched sphere's true label (`estimate_true_labels`, its mass and
+rolling friction): what the estimator's labels cost on its own state.
 
 A Score is kept per simulation: every scored number is a function of per-simulation sums
 (`Score.terms`), so a bootstrap over simulations (`bootstrap`) resamples whole simulations,
@@ -27,7 +29,7 @@ from pipeline.physics import rolling_spin
 REPORT_STEPS = (1, 5, 10, 20)
 # The estimator's start state with the true angular velocity's components (state columns) of every matched sphere.
 TRUE_SPINS = {"estimate_true_spin": slice(10, 13), "estimate_true_horizontal_spin": slice(10, 12)}
-REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels", *TRUE_SPINS)
+REFERENCES = ("gt_state", "gt_linear_rolling_spin", "gt_state_cnn_labels", *TRUE_SPINS, "estimate_true_labels")
 # What each scored sphere's true motion does (`conditions`), to break the errors down by (`StepErrors.breakdown`).
 SLIP_SPEED = 0.05   # m/s: the contact point's speed above which a sphere slips (a rolling one's is ~0)
 COLLISION_DV = 0.3  # m/s: a change of velocity in one frame that friction cannot make (mu g / fps ~ 0.16 m/s)
@@ -319,6 +321,14 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
                 start[k, axes] = true[g, axes]
                 states = deanimator.rollout(pred.balls, start[:, 0:3], start[:, 7:10], start[:, 10:13], future)[0]
                 score.refs[ref].add(cam, fps, states[:, k], pos_px[g, future_px], vel_px[g, future_px], matched)
+            truth = list(pred.balls)
+            for i, j in zip(g, k):
+                truth[j] = deanimator.relabel(truth[j], sim.balls[i].label)
+            start = pred.states[0]  # every label right: the estimator's own rollout, not run again
+            states = pred.states if truth == list(pred.balls) else deanimator.rollout(
+                truth, start[:, 0:3], start[:, 7:10], start[:, 10:13], future)[0]
+            score.refs["estimate_true_labels"].add(cam, fps, states[:, k], pos_px[g, future_px], vel_px[g, future_px],
+                                                   matched)
         score.recon.append(recon_mse(frames[last], deanimator.render(pred, [0])[0]))
         predicted = {int(g): int(pred.labels[k]) for g, k, _ in pairs}  # the estimator's labels
         relabelled = [deanimator.relabel(b, predicted[i]) if i in predicted else b for i, b in enumerate(sim.balls)]

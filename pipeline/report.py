@@ -221,7 +221,8 @@ def reference_table(params: dict, res, published: dict) -> list[str]:
             "state with our estimator's labels (`gt_state_cnn_labels`), from our estimator's state with each "
             "matched sphere's true spin (`estimate_true_spin`: what our spin costs) or only its true horizontal "
             "spin (`estimate_true_horizontal_spin`: the spin about the vertical axis, which a top view of a plain "
-            "sphere does not show, stays ours), and ours.", "",
+            "sphere does not show, stays ours), from our estimator's state with each matched sphere's true label "
+            "(`estimate_true_labels`: what our labels cost on our state), and ours.", "",
             table(["setting", "start state", *(f"pos {k}" for k in STEPS)], rows), ""]
 
 
@@ -726,7 +727,8 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
     def refs(m, k) -> str:
         r = m["reference"]
         got = [(n, r[n]["position_error"][k]) for n in ("gt_linear_rolling_spin", "gt_state_cnn_labels",
-                                                        "estimate_true_horizontal_spin", "estimate_true_spin")]
+                                                        "estimate_true_horizontal_spin", "estimate_true_spin",
+                                                        "estimate_true_labels")]
         return ", ".join(f"{n} {fmt(v['mean'], 2)}" for n, v in got if v)
 
     for s in params["grid"]["settings"]:
@@ -761,9 +763,10 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             f"What our estimator is held to (test split, each cell): {len(rows) - len(missed)} of {len(rows)} met. "
             "The position rows give, at the same step, the reference rollouts of \"Where the error at step 20 comes "
             "from\": the true linear state with the rolling spin (what the rolling assumption alone costs), the "
-            "true state with our labels (what our labels cost), and our state with the true horizontal spin and with "
-            "the true spin (what our spin costs; the difference between the two is the spin about the vertical axis, "
-            "which collisions give and a top view does not show).", "",
+            "true state with our labels (what our labels cost there), our state with the true horizontal spin and "
+            "with the true spin (what our spin costs; the difference between the two is the spin about the vertical "
+            "axis, which collisions give and a top view does not show), and our state with the true labels (what our "
+            "labels cost on our state).", "",
             table(["target", "cell", "ours", "bound", "met", "the reference rollouts / the tail"], rows), ""]
 
 

@@ -13,6 +13,7 @@ import csv
 import io
 import json
 import zlib
+from collections import OrderedDict
 from pathlib import Path
 
 from pipeline.atomic import write_text
@@ -30,21 +31,29 @@ from pipeline.windows import window_starts
 from stages import paths
 from stages.common import parallel_map, stage_args, worker_threads
 
-_DEANIMATORS: dict = {}  # per process: a worker scores many simulations with the same networks
+# Per process: a worker scores many simulations with the same networks. A sweep (experiments.choices) scores
+# one params after another in the same workers, so the few latest are kept, not every one it has scored.
+_DEANIMATORS: OrderedDict = OrderedDict()
+CACHED = 4
 
 
 def deanimators(params: dict, setting: str, flow: str, input_name: str, info: dict,
                  estimators=ESTIMATORS) -> dict[str, Deanimator]:
-    """The estimators' de-animators for a simulation's camera, built once per process."""
+    """The estimators' de-animators for a simulation's camera, each built once per process and params."""
     key = (setting, flow, input_name, json.dumps(info["camera"], sort_keys=True), int(info["fps"]),
            json.dumps(params, sort_keys=True))  # a caller may score other params in the same workers
-    if key not in _DEANIMATORS:
+    built = _DEANIMATORS.setdefault(key, {})
+    _DEANIMATORS.move_to_end(key)
+    while len(_DEANIMATORS) > CACHED:
+        _DEANIMATORS.popitem(last=False)
+    missing = [est for est in estimators if est not in built]
+    if missing:
         cnn, meta = load_checkpoint(paths.model(setting, flow, input_name), setting, input_name)
         spynet = load_spynet(paths.SPYNET) if flow == "spynet" else None
         camera = Camera.from_json(info["camera"])
-        _DEANIMATORS[key] = {est: Deanimator(cnn, meta, params, camera, int(info["fps"]), flow, est, spynet)
-                             for est in ESTIMATORS}
-    return {est: _DEANIMATORS[key][est] for est in estimators}
+        built.update({est: Deanimator(cnn, meta, params, camera, int(info["fps"]), flow, est, spynet)
+                      for est in missing})
+    return {est: built[est] for est in estimators}
 
 
 def sim_windows(params: dict, setting: str, split: str, sim_dir: Path):

@@ -554,6 +554,43 @@ def test_the_replay_starts_from_the_velocity_at_the_frame_before(tmp_path, monke
     assert error["decelerated"] < 0.005 and error["mean"] > 0.015, error
 
 
+def test_the_true_label_reference_rolls_the_estimators_state_on_with_the_true_labels(sims, tmp_path, monkeypatch):
+    """`estimate_true_labels` starts from the estimator's own state with each matched sphere's true label: where
+    ours has every label right (mass: the size tells) it is ours' own rollout, not run again; where the labels
+    are wrong (forced here: each one label up), it is that state rolled on with the true masses (in this window
+    two spheres meet in the horizon: 35.7 and 11.7 px at step 20 with the wrong masses, 25.3 and 4.2 with the true)."""
+    params, runs = sims
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    write_simulation(tmp_path / "sim", *runs[1])
+    sim = load_simulation(tmp_path / "sim")
+    frames, t, last = dict(enumerate(sim.frames)), 20, 23
+    d = Deanimator(model, meta, params, sim.camera, sim.fps, "farneback", "ours")
+    right = {"ours": Score(20)}
+    score_window(right, {"ours": d}, sim, frames, t, 3, 20)
+    assert right["ours"].label_hits and all(right["ours"].label_hits)
+    assert right["ours"].refs["estimate_true_labels"].pos == right["ours"].errors.pos
+
+    label = d.label
+    monkeypatch.setattr(d, "label", lambda *a, **k: tuple(f(x) for f, x in zip(((lambda x: (x + 1) % 3), (lambda x: x)),
+                                                                               label(*a, **k))))
+    wrong = {"ours": Score(20)}
+    score_window(wrong, {"ours": d}, sim, frames, t, 3, 20)
+    assert wrong["ours"].label_hits and not any(wrong["ours"].label_hits)
+    pred = d.predict([frames[t + 1 + i] for i in range(3)], 20, first=t + 1)
+    k = [int(np.argmin(np.abs(pred.circles[-1, :, :2] - c).sum(1))) for c in sim.positions_px()[:, last]]
+    balls = list(pred.balls)
+    for i, j in enumerate(k):
+        balls[j] = d.relabel(balls[j], sim.balls[i].label)
+    start = pred.states[0]
+    expected = StepErrors(20)
+    expected.add(sim.camera, sim.fps, d.rollout(balls, start[:, 0:3], start[:, 7:10], start[:, 10:13], 20)[0][:, k],
+                 sim.positions_px()[:, last:last + 21], sim.velocities_px()[:, last:last + 21],
+                 {c: np.zeros(len(k)) for c in CONDITIONS})
+    got = wrong["ours"].refs["estimate_true_labels"]
+    assert all(sorted(got.pos[w]) == sorted(expected.pos[w]) for w in range(1, 21))
+    assert sum(got.pos[20]) < sum(wrong["ours"].errors.pos[20]) - 10
+
+
 def test_the_true_spin_references_replace_only_the_estimators_spin(sims, tmp_path):
     """`estimate_true_spin` starts from the estimator's state with the matched spheres' true spin: scored on the same
     spheres as the estimator. Launched without spin, every sphere slides for its first frames, so the thesis's
