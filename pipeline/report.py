@@ -252,18 +252,19 @@ CONDITION_NAMES = {"start": "window start (frames)", "slipping": "slips at t+q",
 
 
 def breakdown_table(params: dict, res, published: dict) -> list[str]:
-    """Where the error at the last step comes from: ours and the true linear state with the rolling spin, by what
-    each sphere's true motion does (pipeline.evaluation.conditions)."""
+    """Where the error at the last step comes from: ours, ours with the true labels and the true linear state with
+    the rolling spin, by what each sphere's true motion does (pipeline.evaluation.conditions)."""
     f0, rows, step = params["grid"]["flows"][0], [], None
     for s in params["grid"]["settings"]:
         by = (res.eval(s, f0) or {}).get("position_error_by")
         if not by:
             continue
-        step, ours, linear = by["step"], by["estimator"], by["gt_linear_rolling_spin"]
+        step, ours, linear, labelled = by["step"], by["estimator"], by["gt_linear_rolling_spin"], by["estimate_true_labels"]
         for name, label in CONDITION_NAMES.items():
             for value, d in ours.get(name, {}).items():
-                ref = linear.get(name, {}).get(value)
+                ref, right = linear.get(name, {}).get(value), labelled.get(name, {}).get(value)
                 rows.append([s, label, value, d["n"], *(fmt(d[key], 2) for key in ("mean", "median", "p90")),
+                             fmt(right["mean"], 2) if right else "—",
                              *((fmt(ref[key], 2) for key in ("mean", "median")) if ref else ("—", "—"))])
     if not rows:
         return []
@@ -272,9 +273,10 @@ def breakdown_table(params: dict, res, published: dict) -> list[str]:
             "the window's start (frame t; spheres start without spin and slide), whether it slips at t+q (the contact "
             "point moves faster than 0.05 m/s: the rolling spin the thesis's estimator assumes is wrong), and whether it "
             "collides (its velocity changes by more than 0.3 m/s in a frame) inside the buffer or the horizon. "
-            "Beside ours, the true linear state with the rolling spin (what the rolling assumption alone costs).", "",
+            "Beside ours, ours with each sphere's true label (`estimate_true_labels`: what our labels cost) and the true "
+            "linear state with the rolling spin (what the rolling assumption alone costs).", "",
             table(["setting", "condition", "value", "spheres", "ours mean", "ours median", "ours p90",
-                   "true linear state mean", "true linear state median"], rows), ""]
+                   "ours, true labels, mean", "true linear state mean", "true linear state median"], rows), ""]
 
 
 def spin_table(params: dict, res, published: dict) -> list[str]:
