@@ -571,8 +571,12 @@ def test_the_true_label_reference_rolls_the_estimators_state_on_with_the_true_la
     assert right["ours"].refs["estimate_true_labels"].pos == right["ours"].errors.pos
 
     label = d.label
-    monkeypatch.setattr(d, "label", lambda *a, **k: tuple(f(x) for f, x in zip(((lambda x: (x + 1) % 3), (lambda x: x)),
-                                                                               label(*a, **k))))
+
+    def one_up(*args, **kwargs):
+        labels, probs = label(*args, **kwargs)
+        return (labels + 1) % 3, probs
+
+    monkeypatch.setattr(d, "label", one_up)
     wrong = {"ours": Score(20)}
     score_window(wrong, {"ours": d}, sim, frames, t, 3, 20)
     assert wrong["ours"].label_hits and not any(wrong["ours"].label_hits)
