@@ -56,6 +56,16 @@ def conditions(states: np.ndarray, radii: np.ndarray, t: int, q: int, future: in
             "collision_buffer": hit[:, t + 1:last].any(axis=1), "collision_horizon": hit[:, last:last + future].any(axis=1)}
 
 
+def by_condition(tags: dict[str, list], values: np.ndarray, summary) -> dict:
+    """{condition: {value: summary(the per-sphere `values` of the spheres with it) and n}} (tags: `conditions`'
+    of the same spheres, in the same order)."""
+    out = {}
+    for name, seen in tags.items():
+        v = np.asarray(seen)
+        out[name] = {str(k).lower(): {**summary(values[v == k]), "n": int((v == k).sum())} for k in np.unique(v)}
+    return out
+
+
 class StepErrors:
     """Per-sphere L1 errors at each future step, pooled over windows, with each sphere's `conditions`; and each
     window's error as eqs. 4.16 and 4.19 define it, the mean over its spheres, whose spread over windows is the
@@ -103,14 +113,11 @@ class StepErrors:
             "velocity_error": {str(w): of(self.vel[w], self.window_vel[w]) for w in steps},
         }
 
-    def breakdown(self, step: int) -> dict:
-        """The position error at `step` for each value of each condition: {condition: {value: spread and n}}."""
-        errors = np.asarray(self.pos[step], dtype=float)
-        out = {}
-        for name, values in self.tags.items():
-            v = np.asarray(values)
-            out[name] = {str(k).lower(): {**spread(errors[v == k]), "n": int((v == k).sum())} for k in np.unique(v)}
-        return out
+    def breakdown(self, step: int, what: str = "position") -> dict:
+        """The position (or velocity) error at `step` for each value of each condition: {condition: {value: spread
+        and n}}."""
+        return by_condition(self.tags, np.asarray((self.pos if what == "position" else self.vel)[step], dtype=float),
+                            spread)
 
     def rows(self) -> list[dict]:
         """Per-step mean, SD, median and 10th / 90th percentiles 1..future: the plot files."""
@@ -186,6 +193,12 @@ class Score:
             # where the error at the last reported step comes from: it, and each reference's, by condition
             "position_error_by": {"step": REPORT_STEPS[-1], "estimator": self.errors.breakdown(REPORT_STEPS[-1]),
                                   **{name: ref.breakdown(REPORT_STEPS[-1]) for name, ref in self.refs.items()}}
+            if self.label_hits else None,
+            # the step-1 targets' tail and the labels' misses by the same conditions
+            "step1_error_by": {what: self.errors.breakdown(1, what) for what in ("position", "velocity")}
+            if self.label_hits else None,
+            "label_accuracy_by": by_condition(self.errors.tags, np.asarray(self.label_hits, dtype=float),
+                                              lambda x: {"accuracy": float(x.mean()) if x.size else None})
             if self.label_hits else None,
         }
 

@@ -716,15 +716,72 @@ MIOU_BOUND = 0.996          # detection mIoU
 TIME_BOUND = 0.050          # s per prediction on this machine's CPU
 
 
+# The reference rollouts that each put one of our error sources right (pipeline.evaluation.REFERENCES): what it
+# costs alone is ours minus the reference's.
+FIXES = (("our state", "gt_state_cnn_labels"), ("our spin", "estimate_true_spin"), ("our labels", "estimate_true_labels"))
+
+
+def sources_left(m: dict, what: str, k: str, stat: str, bound: float) -> str:
+    """What each of our error sources costs alone in statistic `stat` ("mean", "window_sd") of the `what`
+    ("position_error", "velocity_error") at step k, and which of them put right alone would meet `bound`."""
+    ref = m["reference"]
+
+    def of(key):
+        return ((ref[key][what] or {}).get(k) or {}).get(stat)
+
+    ours, costs, enough = m[what][k][stat], [], []
+    for name, key in FIXES:
+        if of(key) is None:
+            continue
+        text = f"{name} {fmt(ours - of(key), 2)}"
+        if key == "estimate_true_spin" and of("estimate_true_horizontal_spin") is not None:
+            text += f" (of it about the vertical {fmt(of('estimate_true_horizontal_spin') - of(key), 2)})"
+        costs.append(text)
+        if of(key) <= bound:
+            enough.append(name)
+    return (f"each alone costs: {', '.join(costs)}; put right alone, "
+            + (f"{' or '.join(enough)} would meet it" if enough else "none would meet it"))
+
+
+def share_of(by: dict, condition: str) -> str:
+    """How much of an error (by `conditions`' condition, `StepErrors.breakdown`) the spheres with it carry."""
+    groups = by[condition]
+    total = sum(g["mean"] * g["n"] for g in groups.values())
+    hit = groups.get("true")
+    if not hit or total <= 0:
+        return ""
+    return (f"spheres colliding in the buffer ({hit['n']} of {sum(g['n'] for g in groups.values())}) carry "
+            f"{100 * hit['mean'] * hit['n'] / total:.0f}% of it")
+
+
+def labels_left(m: dict) -> str:
+    """Where our wrong labels are: among the spheres colliding in the buffer and the others."""
+    by = (m.get("label_accuracy_by") or {}).get("collision_buffer")
+    if not by:
+        return ""
+    parts = [f"{where}: {fmt(g['accuracy'], 2)} right of {g['n']} ({round((1 - g['accuracy']) * g['n'])} wrong)"
+             for where, g in (("spheres colliding in the buffer", by.get("true")), ("the others", by.get("false"))) if g]
+    return "; ".join(parts)
+
+
+def time_left(m: dict) -> str:
+    """Our time per prediction by part (ms): the flows ready (the detection runs first, inside it), the CNN with
+    the labels, the physics."""
+    b = {k: 1e3 * v for k, v in m["inference_s"]["breakdown"].items()}
+    return (f"flows ready {b['flow']:.1f} (of it detection {b['detection']:.1f}), CNN and labels {b['cnn']:.1f}, "
+            f"physics {b['physics']:.1f} ms")
+
+
 def targets_section(params: dict, res, published: dict) -> list[str]:
     """Each target, cell by cell: ours, the bound, met or by how much not; for the position targets the reference
-    rollouts at that step (what the rolling assumption alone, and our labels on the true state, cost there)."""
+    rollouts at that step (what the rolling assumption alone, and our labels on the true state, cost there); for
+    each missed one, what is left: each error source's cost alone, where the wrong labels are, the time's parts."""
     k20, rows = STEPS[-1], []
 
-    def row(target, cell, value, bound, higher_better, digits, left="") -> None:
+    def row(target, cell, value, bound, higher_better, digits, refs="", left="") -> None:
         met = value >= bound if higher_better else value <= bound
         gap = "met" if met else f"by {fmt(abs(value - bound), digits)}"
-        rows.append([target, cell, fmt(value, digits), fmt(bound, digits), gap, left])
+        rows.append([target, cell, fmt(value, digits), fmt(bound, digits), gap, refs, "" if met else left])
 
     def refs(m, k) -> str:
         r = m["reference"]
@@ -739,25 +796,32 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             if not m:
                 continue
             cell, p20 = f"{s}/{flow}", m["position_error"][k20]
+            by1 = m.get("step1_error_by") or {}
             if t:
+                half = HALF_OF_THESIS * t["position_error"][k20]["mean"]
                 row(f"pos {k20} / thesis's estimator's", cell, p20["mean"] / t["position_error"][k20]["mean"],
-                    HALF_OF_THESIS, False, 2, refs(m, k20))
+                    HALF_OF_THESIS, False, 2, refs(m, k20), sources_left(m, "position_error", k20, "mean", half))
             ref = m["reference"]["gt_linear_rolling_spin"]["position_error"][k20]
             if ref:
                 row(f"pos {k20} (px) <= true linear state + rolling spin (stretch)", cell, p20["mean"], ref["mean"],
-                    False, 2, refs(m, k20))
-            row("pos 1 (px)", cell, m["position_error"]["1"]["mean"], STEP1_BOUND, False, 3, refs(m, "1"))
-            row("vel 1 (px/frame)", cell, m["velocity_error"]["1"]["mean"], STEP1_BOUND, False, 3)
+                    False, 2, refs(m, k20), sources_left(m, "position_error", k20, "mean", ref["mean"]))
+            for what, name in (("position", "pos 1 (px)"), ("velocity", "vel 1 (px/frame)")):
+                row(name, cell, m[f"{what}_error"]["1"]["mean"], STEP1_BOUND, False, 3,
+                    refs(m, "1") if what == "position" else "",
+                    "; ".join(x for x in (sources_left(m, f"{what}_error", "1", "mean", STEP1_BOUND),
+                                          share_of(by1[what], "collision_buffer") if what in by1 else "") if x))
             pub = published["errors"].get(s, {}).get(flow)
             if pub:
                 row(f"pos {k20} SD over windows (px) <= published", cell, p20["window_sd"], pub["position_sd"][-1],
                     False, 2, f"SD over spheres {fmt(p20['sd'], 2)}, median {fmt(p20['median'], 2)}, "
-                    f"90th percentile {fmt(p20['p90'], 2)}")
-            row("label accuracy", cell, m["label_accuracy"], LABEL_BOUNDS.get(s, 1.0), True, 4)
+                    f"90th percentile {fmt(p20['p90'], 2)}",
+                    sources_left(m, "position_error", k20, "window_sd", pub["position_sd"][-1]))
+            row("label accuracy", cell, m["label_accuracy"], LABEL_BOUNDS.get(s, 1.0), True, 4, left=labels_left(m))
             row("reconstruction MSE", cell, m["recon_mse"], RECON_BOUND, False, 4)
             row("detection mIoU", cell, m["detection"]["miou"], MIOU_BOUND, True, 4)
             if "inference_s" in m:
-                row("time per prediction (s)", cell, m["inference_s"]["mean"], TIME_BOUND, False, 4)
+                row("time per prediction (s)", cell, m["inference_s"]["mean"], TIME_BOUND, False, 4,
+                    left=time_left(m))
     if not rows:
         return []
     missed = [r for r in rows if r[4] != "met"]
@@ -768,8 +832,14 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             "true state with our labels (what our labels cost there), our state with the true horizontal spin and "
             "with the true spin (what our spin costs; the difference between the two is the spin about the vertical "
             "axis, which collisions give and a top view does not show), and our state with the true labels (what our "
-            "labels cost on our state).", "",
-            table(["target", "cell", "ours", "bound", "met", "the reference rollouts / the tail"], rows), ""]
+            "labels cost on our state). For each missed target, \"what is left\" says what each of our error sources "
+            "costs there alone: ours minus the reference rollout that puts it right (our state: the true state with "
+            "our labels; our spin: our state with the true spin; our labels: our state with the true labels; the "
+            "costs overlap and do not add up), and which of them, put right alone, would meet the bound; for the "
+            "step-1 targets, the share of the error that the spheres colliding in the buffer carry; for the labels, "
+            "where the wrong ones are; for the time, its parts.", "",
+            table(["target", "cell", "ours", "bound", "met", "the reference rollouts / the tail", "what is left"],
+                  rows), ""]
 
 
 def notes_section(params: dict, res, published: dict) -> list[str]:

@@ -63,7 +63,7 @@ def test_flow_proposals_models_metrics(repo):
             for estimator in ("ours", "thesis"):
                 m = json.loads((cell / f"{estimator}.json").read_text())
                 assert set(m) >= {"detection", "label_accuracy", "label_accuracy_cnn", "recon_mse", "position_error",
-                                  "velocity_error", "inference_s", "reference"}
+                                  "velocity_error", "inference_s", "reference", "label_accuracy_by", "step1_error_by"}
                 assert set(m["position_error"]) == {"1", "5", "10", "20"}
                 assert {"mean", "sd", "median", "p90", "window_mean", "window_sd"} <= set(m["position_error"]["20"])
                 assert set(m["inference_s"]["breakdown"]) == {"flow", "detection", "cnn", "physics"}
@@ -95,10 +95,13 @@ def test_report(repo):
     miou = next(r for r in rows if r[0] == "detection mIoU" and r[1] == f"{setting}/{flow}")
     assert float(miou[2]) == round(ours["detection"]["miou"], 4)
     assert {r[1] for r in rows} == {f"{s}/{f}" for s in SMOKE["grid"]["settings"] for f in SMOKE["grid"]["flows"]}
-    for target, _, value, bound, met, _ in rows:
+    for target, _, value, bound, met, _, left in rows:
         if value != bound:
             higher = target in ("label accuracy", "detection mIoU")
             assert (met == "met") == ((float(value) > float(bound)) == higher), (target, value, bound, met)
+        # what is left: said for every missed target that has its sources, never for a met one
+        sourced = not target.startswith(("reconstruction", "detection"))
+        assert bool(left) == (met != "met" and sourced), (target, met, left)
 
 
 def test_second_repro_runs_nothing(repo):

@@ -130,6 +130,34 @@ def test_a_windows_error_is_the_mean_over_its_spheres_and_its_sd_is_over_windows
     assert got["window_sd"] < got["sd"]
 
 
+def test_the_labels_and_the_step_1_errors_are_broken_down_by_the_same_conditions():
+    """`label_accuracy_by` and `step1_error_by` (what the Targets say is left) split the matched spheres by their
+    `conditions`, in the order the errors hold them: each group's accuracy and errors are its own spheres'."""
+    params = composed()
+    cam = Camera.from_params(params["camera"], params["world"])
+    states = np.zeros((21, 3, 13))  # 20 future steps, at rest
+    states[..., 0:3] = [[-0.2, 0.1, 0.07], [0.0, 0.0, 0.07], [0.3, -0.2, 0.07]]
+    pos = np.swapaxes(cam.project(states[..., 0:3]), 0, 1)
+    vel = np.swapaxes(cam.velocity_to_pixels(states[..., 0:3], states[..., 7:10], 30), 0, 1)
+    score = Score(20)
+    for off, collided, hits in (([[1.0, 0.0], [0.0, 2.0], [4.0, 4.0]], [False, False, True], [True, True, False]),
+                                ([[0.5, 0.0], [0.0, 0.0], [6.0, 0.0]], [False, True, True], [True, False, False])):
+        tags = {name: np.zeros(3, bool) for name in CONDITIONS}
+        tags["collision_buffer"] = np.array(collided)
+        score.errors.add(cam, 30, states, pos + np.array(off)[:, None], vel, tags)
+        score.label_hits += hits
+    score.recon.append(0.0)
+    m = score.metrics(1.0)
+    by = m["label_accuracy_by"]["collision_buffer"]
+    assert by["true"] == {"accuracy": 0.0, "n": 3} and by["false"] == {"accuracy": 1.0, "n": 3}
+    assert by["true"]["n"] * by["true"]["accuracy"] + by["false"]["n"] * by["false"]["accuracy"] == \
+        pytest.approx(m["label_accuracy"] * m["matched_spheres"])
+    step1 = m["step1_error_by"]["position"]["collision_buffer"]
+    assert step1["true"]["mean"] == pytest.approx((8.0 + 0.0 + 6.0) / 3) and step1["false"]["mean"] == pytest.approx(
+        (1.0 + 2.0 + 0.5) / 3)
+    assert m["step1_error_by"]["velocity"]["collision_buffer"]["true"]["mean"] == pytest.approx(0.0)
+
+
 def test_equal_checkpoints_are_equal_files(tmp_path):
     """The same weights and an equal meta, whatever objects it shares, give the same bytes (DVC hashes them)."""
     import copy
