@@ -35,6 +35,13 @@ SLIP_SPEED = 0.05   # m/s: the contact point's speed above which a sphere slips 
 COLLISION_DV = 0.3  # m/s: a change of velocity in one frame that friction cannot make (mu g / fps ~ 0.16 m/s)
 START_BIN = 10      # frames: window starts are grouped by this
 CONDITIONS = ("start", "slipping", "collision_buffer", "collision_horizon")
+# The stretch target's bound: the true linear state rolled on with the rolling spin, on the same windows; the
+# estimator's step-20 error minus its is bootstrapped with the rest (STATISTICS), so that a target's verdict
+# carries the interval of the difference, not of the estimator's error alone.
+BOUND_REFERENCE, BOUND_STEP = "gt_linear_rolling_spin", REPORT_STEPS[-1]
+# The ratios of the first estimator's statistic to each other one's that the bootstrap also gives (the target: at
+# most half the thesis's estimator's step-20 error).
+RATIOS = (f"position.{REPORT_STEPS[-1]}",)
 HIGHER_BETTER = ("detection.accuracy", "detection.recall", "detection.precision", "detection.f1",
                  "detection.miou", "label_accuracy", "label_accuracy_cnn")
 
@@ -171,6 +178,8 @@ class Score:
             for k in REPORT_STEPS:
                 x = np.asarray(lists[k], dtype=float)
                 out[f"{what}.{k}"] = [float(x.sum()), float((x * x).sum()), x.size]
+        ours, ref = (np.asarray(lists[BOUND_STEP], dtype=float) for lists in (e.pos, self.refs[BOUND_REFERENCE].pos))
+        out[f"position_and_{BOUND_REFERENCE}.{BOUND_STEP}"] = [float(ours.sum()), ours.size, float(ref.sum()), ref.size]
         return out
 
     def metrics(self, mm_per_px: float) -> dict:
@@ -219,6 +228,10 @@ def _mean(s):
     return _ratio(s[..., 0], s[..., -1])
 
 
+def _minus_reference(s):  # s (..., 4): the estimator's error sum and count, the reference's
+    return _ratio(s[..., 0], s[..., 1]) - _ratio(s[..., 2], s[..., 3])
+
+
 def _sd(s):
     n = np.maximum(s[..., 2], 1)
     return np.sqrt(np.maximum(s[..., 1] / n - (s[..., 0] / n) ** 2, 0.0))
@@ -232,7 +245,10 @@ STATISTICS = {**{f"detection.{k}": ("detection", _detection(k)) for k in ("accur
               **{f"{what}_sd.{k}": (f"{what}_error.{k}", _sd) for what in ("position", "velocity") for k in REPORT_STEPS},
               # eq. 4.16's window errors: the SD the thesis reports (Table 5.5)
               **{f"{what}_window_sd.{k}": (f"{what}_window.{k}", _sd) for what in ("position", "velocity")
-                 for k in REPORT_STEPS}}
+                 for k in REPORT_STEPS},
+              # ours minus the stretch target's bound, the same windows
+              f"position_minus_{BOUND_REFERENCE}.{BOUND_STEP}": (f"position_and_{BOUND_REFERENCE}.{BOUND_STEP}",
+                                                                 _minus_reference)}
 
 
 def _weights(n: int, draws: int, seed: int) -> np.ndarray:
@@ -258,7 +274,8 @@ def bootstrap(terms: dict[str, list[dict]], draws: int, seed: int, level: float 
     simulations in the same order for every estimator). For every statistic: each estimator's value and
     its `level` interval, and for the first estimator against each other one the difference with its
     interval and a verdict (`<first>_minus_<other>`): `better` or `worse` (for an SD `smaller` or `larger`)
-    only where the interval excludes zero, else `no difference measured`."""
+    only where the interval excludes zero, else `no difference measured`; for the RATIOS also their ratio with its
+    interval (`<first>_over_<other>`)."""
     names = list(terms)
     weights = _weights(len(terms[names[0]]), draws, seed)  # (B, S)
     sums = {name: {key: np.array([t[key] for t in terms[name]], dtype=float) for key in terms[name][0]}
@@ -275,6 +292,10 @@ def bootstrap(terms: dict[str, list[dict]], draws: int, seed: int, level: float 
             if stat.split(".")[0].endswith("_sd"):
                 diff["verdict"] = {"better": "smaller", "worse": "larger"}.get(diff["verdict"], diff["verdict"])
             row[f"{names[0]}_minus_{other}"] = diff
+            if stat in RATIOS:
+                row[f"{names[0]}_over_{other}"] = {"value": float(_ratio(np.asarray(values[names[0]]),
+                                                                         np.asarray(values[other]))),
+                                                   "ci": _interval(_ratio(draws_of[names[0]], draws_of[other]), level)}
         out[stat] = row
     return out
 

@@ -13,7 +13,7 @@ import numpy as np
 from pipeline.cnn_inputs import INPUTS, MAIN_INPUT
 from pipeline.deanimate import (BOUNCE_FRAMES, BOUNCE_ITERATIONS, EARLY_BOUNCE, ESTIMATORS, REPLAY_START,
                                 SPIN_BRAKING, THROUGH, WALL_ITERATIONS, WALL_OR_COLLISION, WALL_SPIN)
-from pipeline.evaluation import REPORT_STEPS
+from pipeline.evaluation import BOUND_REFERENCE, REPORT_STEPS
 from pipeline.evidence import ACCEL_SD, CHROMA_SD, LAUNCH_SHARE, OTHER, RADIUS_SD, SLIPPING
 from pipeline.motion import SLIDING_BAND
 from pipeline.scene import SCORED_SPLITS
@@ -773,15 +773,27 @@ def time_left(m: dict) -> str:
 
 
 def targets_section(params: dict, res, published: dict) -> list[str]:
-    """Each target, cell by cell: ours, the bound, met or by how much not; for the position targets the reference
+    """Each target, cell by cell: ours, the bound, met or by how much not, and the 95% interval of ours minus the
+    bound (whether this run can tell met from missed); for the position targets the reference
     rollouts at that step (what the rolling assumption alone, and our labels on the true state, cost there); for
     each missed one, what is left: each error source's cost alone, where the wrong labels are, the time's parts."""
-    k20, rows = STEPS[-1], []
+    k20, rows, sure = STEPS[-1], [], []
 
-    def row(target, cell, value, bound, higher_better, digits, refs="", left="") -> None:
+    def row(target, cell, value, bound, higher_better, digits, refs="", left="", ci=None) -> None:
+        """ci: the 95% interval of ours minus the bound (compare.json: the same simulations' bootstrap)."""
         met = value >= bound if higher_better else value <= bound
         gap = "met" if met else f"by {fmt(abs(value - bound), digits)}"
-        rows.append([target, cell, fmt(value, digits), fmt(bound, digits), gap, refs, "" if met else left])
+        interval, measured = "", False
+        if ci is not None:  # measured: the whole interval on the side of the bound that ours is on
+            lo, hi = ci
+            measured = (lo >= 0 if higher_better else hi <= 0) if met else (hi < 0 if higher_better else lo > 0)
+            interval = f"{fmt(value - bound, digits)} [{fmt(lo, digits)}, {fmt(hi, digits)}]{'' if measured else ' ≈'}"
+        rows.append([target, cell, fmt(value, digits), fmt(bound, digits), gap, interval, refs, "" if met else left])
+        sure.append((met, measured))
+
+    def minus(s, flow, name, bound, estimator="ours"):
+        c = stat(res, s, flow, name=name, estimator=estimator)
+        return None if c is None else [v - bound for v in c["ci"]]
 
     def refs(m, k) -> str:
         r = m["reference"]
@@ -800,33 +812,47 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             if t:
                 half = HALF_OF_THESIS * t["position_error"][k20]["mean"]
                 row(f"pos {k20} / thesis's estimator's", cell, p20["mean"] / t["position_error"][k20]["mean"],
-                    HALF_OF_THESIS, False, 2, refs(m, k20), sources_left(m, "position_error", k20, "mean", half))
-            ref = m["reference"]["gt_linear_rolling_spin"]["position_error"][k20]
+                    HALF_OF_THESIS, False, 2, refs(m, k20), sources_left(m, "position_error", k20, "mean", half),
+                    minus(s, flow, f"position.{k20}", HALF_OF_THESIS, "ours_over_thesis"))
+            ref = m["reference"][BOUND_REFERENCE]["position_error"][k20]
             if ref:
                 row(f"pos {k20} (px) <= true linear state + rolling spin (stretch)", cell, p20["mean"], ref["mean"],
-                    False, 2, refs(m, k20), sources_left(m, "position_error", k20, "mean", ref["mean"]))
+                    False, 2, refs(m, k20), sources_left(m, "position_error", k20, "mean", ref["mean"]),
+                    minus(s, flow, f"position_minus_{BOUND_REFERENCE}.{k20}", 0.0))
             for what, name in (("position", "pos 1 (px)"), ("velocity", "vel 1 (px/frame)")):
                 row(name, cell, m[f"{what}_error"]["1"]["mean"], STEP1_BOUND, False, 3,
                     refs(m, "1") if what == "position" else "",
                     "; ".join(x for x in (sources_left(m, f"{what}_error", "1", "mean", STEP1_BOUND),
-                                          share_of(by1[what], "collision_buffer") if what in by1 else "") if x))
+                                          share_of(by1[what], "collision_buffer") if what in by1 else "") if x),
+                    minus(s, flow, f"{what}.1", STEP1_BOUND))
             pub = published["errors"].get(s, {}).get(flow)
             if pub:
                 row(f"pos {k20} SD over windows (px) <= published", cell, p20["window_sd"], pub["position_sd"][-1],
                     False, 2, f"SD over spheres {fmt(p20['sd'], 2)}, median {fmt(p20['median'], 2)}, "
                     f"90th percentile {fmt(p20['p90'], 2)}",
-                    sources_left(m, "position_error", k20, "window_sd", pub["position_sd"][-1]))
-            row("label accuracy", cell, m["label_accuracy"], LABEL_BOUNDS.get(s, 1.0), True, 4, left=labels_left(m))
-            row("reconstruction MSE", cell, m["recon_mse"], RECON_BOUND, False, 4)
-            row("detection mIoU", cell, m["detection"]["miou"], MIOU_BOUND, True, 4)
+                    sources_left(m, "position_error", k20, "window_sd", pub["position_sd"][-1]),
+                    minus(s, flow, f"position_window_sd.{k20}", pub["position_sd"][-1]))
+            bound = LABEL_BOUNDS.get(s, 1.0)
+            row("label accuracy", cell, m["label_accuracy"], bound, True, 4, left=labels_left(m),
+                ci=minus(s, flow, "label_accuracy", bound))
+            row("reconstruction MSE", cell, m["recon_mse"], RECON_BOUND, False, 4,
+                ci=minus(s, flow, "recon_mse", RECON_BOUND))
+            row("detection mIoU", cell, m["detection"]["miou"], MIOU_BOUND, True, 4,
+                ci=minus(s, flow, "detection.miou", MIOU_BOUND))
             if "inference_s" in m:
                 row("time per prediction (s)", cell, m["inference_s"]["mean"], TIME_BOUND, False, 4,
-                    left=time_left(m))
+                    left=time_left(m), ci=minus(s, flow, "inference_s", TIME_BOUND))
     if not rows:
         return []
-    missed = [r for r in rows if r[4] != "met"]
+    met = sum(m for m, _ in sure)
     return ["## Targets", "",
-            f"What our estimator is held to (test split, each cell): {len(rows) - len(missed)} of {len(rows)} met. "
+            f"What our estimator is held to (test split, each cell): {met} of {len(rows)} met "
+            f"({sum(m and k for m, k in sure)} of them with the whole 95% interval of ours minus the bound on the "
+            f"bound's side); of the {len(rows) - met} missed, {sum(k and not m for m, k in sure)} with the whole "
+            "interval beyond it. ≈ marks a cell whose interval holds the bound, where this run cannot tell met from "
+            "missed. The interval is the bootstrap over test simulations of compare.json (the time's: over the timed "
+            "windows), paired where the bound is measured on the same windows (the stretch's reference rollout; the "
+            "thesis's estimator's error, whose ratio it bounds). "
             "The position rows give, at the same step, the reference rollouts of \"Where the error at step 20 comes "
             "from\": the true linear state with the rolling spin (what the rolling assumption alone costs), the "
             "true state with our labels (what our labels cost there), our state with the true horizontal spin and "
@@ -838,8 +864,8 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             "costs overlap and do not add up), and which of them, put right alone, would meet the bound; for the "
             "step-1 targets, the share of the error that the spheres colliding in the buffer carry; for the labels, "
             "where the wrong ones are; for the time, its parts.", "",
-            table(["target", "cell", "ours", "bound", "met", "the reference rollouts / the tail", "what is left"],
-                  rows), ""]
+            table(["target", "cell", "ours", "bound", "met", "ours minus the bound [95% interval]",
+                   "the reference rollouts / the tail", "what is left"], rows), ""]
 
 
 def notes_section(params: dict, res, published: dict) -> list[str]:

@@ -3,7 +3,7 @@
 import numpy as np
 
 from pipeline.deanimate import Prediction
-from pipeline.evaluation import Score, bootstrap, timing
+from pipeline.evaluation import BOUND_REFERENCE, Score, bootstrap, timing
 from pipeline.metrics import mean_sd
 from pipeline.report import rule_picks
 
@@ -76,6 +76,22 @@ def test_a_shift_is_called_only_where_the_interval_excludes_zero():
     out = bootstrap({"ours": [s.terms() for s in base], "thesis": [s.terms() for s in other]}, 500, 4)
     assert out["label_accuracy"]["ours_minus_thesis"]["verdict"] == "no difference measured"
     assert out["label_accuracy"]["ours_minus_thesis"]["ci"][0] < 0 < out["label_accuracy"]["ours_minus_thesis"]["ci"][1]
+
+
+def test_the_targets_bound_and_ratio_are_bootstrapped_on_the_same_simulations():
+    """The stretch target's bound is a reference rollout on the same windows: ours minus it is resampled with ours
+    (1 px above it in every simulation: exactly 1 in every resample); and ours over the thesis's estimator's."""
+    base = simulated_scores(np.random.default_rng(3))
+    worse = simulated_scores(np.random.default_rng(3), shift=1.0)
+    for b, w in zip(base, worse):
+        w.refs[BOUND_REFERENCE].pos[20] = list(b.errors.pos[20])
+    out = bootstrap({"ours": [s.terms() for s in worse], "thesis": [s.terms() for s in base]}, 500, 4)
+    gap = out[f"position_minus_{BOUND_REFERENCE}.20"]["ours"]
+    assert np.isclose(gap["value"], 1.0) and np.allclose(gap["ci"], 1.0)
+    ratio, (ours, thesis) = out["position.20"]["ours_over_thesis"], (merged(x).metrics(1.0) for x in (worse, base))
+    assert np.isclose(ratio["value"], ours["position_error"]["20"]["mean"] / thesis["position_error"]["20"]["mean"])
+    assert 1.0 < ratio["ci"][0] < ratio["value"] < ratio["ci"][1]
+    assert "ours_over_thesis" not in out["position.1"]
 
 
 def test_the_bootstrap_is_seeded():

@@ -95,10 +95,16 @@ def test_report(repo):
     miou = next(r for r in rows if r[0] == "detection mIoU" and r[1] == f"{setting}/{flow}")
     assert float(miou[2]) == round(ours["detection"]["miou"], 4)
     assert {r[1] for r in rows} == {f"{s}/{f}" for s in SMOKE["grid"]["settings"] for f in SMOKE["grid"]["flows"]}
-    for target, _, value, bound, met, _, left in rows:
+    for target, _, value, bound, met, interval, _, left in rows:
+        higher = target in ("label accuracy", "detection mIoU")
         if value != bound:
-            higher = target in ("label accuracy", "detection mIoU")
             assert (met == "met") == ((float(value) > float(bound)) == higher), (target, value, bound, met)
+        # ours minus the bound with its interval; unmarked only where the whole interval is on ours' side of it
+        # (compared as printed, rounded: an end at 0.00 may lie on either side)
+        lo, hi = (float(x) for x in interval.split("[")[1].split("]")[0].split(","))
+        assert lo <= hi
+        if not interval.endswith("≈"):
+            assert (lo >= 0 if higher else hi <= 0) if met == "met" else (hi <= 0 if higher else lo >= 0), (target, interval)
         # what is left: said for every missed target that has its sources, never for a met one
         sourced = not target.startswith(("reconstruction", "detection"))
         assert bool(left) == (met != "met" and sourced), (target, met, left)
