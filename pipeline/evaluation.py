@@ -207,7 +207,7 @@ class Score:
             "step1_error_by": {what: self.errors.breakdown(1, what) for what in ("position", "velocity")}
             if self.label_hits else None,
             "label_accuracy_by": by_condition(self.errors.tags, np.asarray(self.label_hits, dtype=float),
-                                              lambda x: {"accuracy": float(x.mean()) if x.size else None})
+                                              lambda x: {"accuracy": float(x.mean())})
             if self.label_hits else None,
         }
 
@@ -358,7 +358,8 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
             truth = list(pred.balls)
             for i, j in zip(g, k):
                 truth[j] = deanimator.relabel(truth[j], sim.balls[i].label)
-            start = pred.states[0]  # every label right: the estimator's own rollout, not run again
+            start = pred.states[0]
+            # every label right: the estimator's own rollout, not run again
             states = pred.states if truth == list(pred.balls) else deanimator.rollout(
                 truth, start[:, 0:3], start[:, 7:10], start[:, 10:13], future)[0]
             score.refs["estimate_true_labels"].add(cam, fps, states[:, k], pos_px[g, future_px], vel_px[g, future_px],
