@@ -718,7 +718,8 @@ TIME_BOUND = 0.050          # s per prediction on this machine's CPU
 
 # The reference rollouts that each put one of our error sources right (pipeline.evaluation.REFERENCES): what it
 # costs alone is ours minus the reference's.
-FIXES = (("our state", "gt_state_cnn_labels"), ("our spin", "estimate_true_spin"), ("our labels", "estimate_true_labels"))
+FIXES = (("our state", "gt_state_cnn_labels"), ("our spin", "estimate_true_spin"),
+         ("our labels", "estimate_true_labels"))
 
 
 def sources_left(m: dict, what: str, k: str, stat: str, bound: float) -> str:
@@ -743,9 +744,9 @@ def sources_left(m: dict, what: str, k: str, stat: str, bound: float) -> str:
             + (f"{' or '.join(enough)} would meet it" if enough else "none would meet it"))
 
 
-def share_of(by: dict, condition: str) -> str:
-    """How much of an error (by `conditions`' condition, `StepErrors.breakdown`) the spheres with it carry."""
-    groups = by[condition]
+def buffer_share(by: dict) -> str:
+    """How much of an error (by `conditions`, `StepErrors.breakdown`) the spheres colliding in the buffer carry."""
+    groups = by["collision_buffer"]
     total = sum(g["mean"] * g["n"] for g in groups.values())
     hit = groups.get("true")
     if not hit or total <= 0:
@@ -823,7 +824,7 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
                 row(name, cell, m[f"{what}_error"]["1"]["mean"], STEP1_BOUND, False, 3,
                     refs(m, "1") if what == "position" else "",
                     "; ".join(x for x in (sources_left(m, f"{what}_error", "1", "mean", STEP1_BOUND),
-                                          share_of(by1[what], "collision_buffer") if what in by1 else "") if x),
+                                          buffer_share(by1[what]) if what in by1 else "") if x),
                     minus(s, flow, f"{what}.1", STEP1_BOUND))
             pub = published["errors"].get(s, {}).get(flow)
             if pub:
