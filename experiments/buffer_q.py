@@ -1,17 +1,17 @@
 """The buffer size: label accuracy and position error for each q, as DVC experiments: experiments/buffer_q.json.
 
 Run after `make run` (its outputs are q = buffer.q, the baseline): `.venv/bin/python -m experiments.buffer_q
-[--q 5 8] [--jobs 1] [--set profile=...]`. Each other q is one queued experiment, the evaluate stages and what
-they need:
+[--q 5 8] [--jobs 1] [--set profile=...]`. Each other q is one queued experiment of the evaluate stages it reads
+(the friction and mass_friction cells, every flow) and what they need:
 
-    dvc exp run --queue -n buffer-q5 -S buffer.q=5 evaluate
+    dvc exp run --queue -n buffer-q5 -S buffer.q=5 evaluate@friction-farneback-buffer_flow ...
     dvc queue start -j 1
 
-generate and SpyNet's training do not read buffer.q and come back from DVC's cache; flow, proposals, train and
-evaluate run again. The grid stays whole: SpyNet trains on the grid's settings, so a narrower grid would change
-its flows as well as q. The friction and mass_friction cells' compare.json files (val and test, with their 95%
-intervals) are read from each experiment's git ref; the report's "The buffer size" section prints them beside
-the baseline's.
+generate and SpyNet's training do not read buffer.q and come back from DVC's cache; those cells' flow,
+proposals, train and evaluate stages run again (the other settings' do not: about half the grid's work). The
+params stay the grid's: SpyNet trains on the grid's settings, so a narrower grid would change its flows as well
+as q. Those cells' compare.json files (val and test, with their 95% intervals) are read from each experiment's
+git ref; the report's "The buffer size" section prints them beside the baseline's.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from pathlib import Path
 import yaml
 
 from pipeline.atomic import write_text
+from pipeline.cnn_inputs import MAIN_INPUT
 from stages import paths
 
 OUT = Path("experiments/buffer_q.json")
@@ -45,10 +46,15 @@ def cells(read, flows: list[str]) -> dict:
     for setting in SETTINGS:
         for flow in flows:
             for split in ("val", "test"):
-                c = read(paths.evaluation(setting, flow, "buffer_flow", "compare", split=split))
+                c = read(paths.evaluation(setting, flow, MAIN_INPUT, "compare", split=split))
                 out.setdefault(setting, {}).setdefault(flow, {})[split] = {
                     key: {est: c[key][est] for est in ("ours", "thesis")} for key in KEYS}
     return out
+
+
+def stages(flows: list[str]) -> list[str]:
+    """The evaluate stages whose compare.json files `cells` reads."""
+    return [f"evaluate@{setting}-{flow}-{MAIN_INPUT}" for setting in SETTINGS for flow in flows]
 
 
 def exp_ref(name: str) -> str:
@@ -74,7 +80,7 @@ def main() -> None:
         if name in run("dvc", "exp", "list", "--name-only").split():  # a rerun replaces it
             run("dvc", "exp", "remove", name)
         sets = [arg for kv in [*args.set, f"buffer.q={q}"] for arg in ("-S", kv)]
-        run("dvc", "exp", "run", "--queue", "-n", name, *sets, "evaluate")
+        run("dvc", "exp", "run", "--queue", "-n", name, *sets, *stages(params["grid"]["flows"]))
     run("dvc", "queue", "start", "-j", str(args.jobs))
     while any(s in run("dvc", "queue", "status") for s in ("Queued", "Running")):
         time.sleep(30)

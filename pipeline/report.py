@@ -352,12 +352,39 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
             table(["setting", "estimator", *(name for name, _, _ in ABLATED)], rows), "", *paired_table]
 
 
+def not_this_run(cells: dict, res) -> list[str]:
+    """The numbers of `cells` ({setting: {flow: {split: {key: {estimator: {value, ci}}}}}}, experiments/buffer_q.json's
+    baseline) that this run's compare.json files do not hold: where any does, the experiments beside it were
+    measured on another state of the method than this run's."""
+    out = []
+    for setting, flows in cells.items():
+        for flow, splits in flows.items():
+            for split, keys in splits.items():
+                here = res.compare(setting, flow, MAIN_INPUT, split) or {}
+                for key, estimators in keys.items():
+                    for e, row in estimators.items():
+                        value = here.get(key, {}).get(e, {}).get("value")
+                        if value != row["value"]:
+                            out.append(f"{setting}/{flow} {split} {key} {e}: {fmt(row['value'], 3)} there, "
+                                       f"{fmt(value, 3)} here")
+    return out
+
+
 def buffer_q_section(params: dict, res, published: dict) -> list[str]:
     """Label accuracy and position error for each buffer size q, each q a DVC experiment (experiments/buffer_q.py)."""
     bq = res.buffer_q()
     if not bq:
         return []
     qs = sorted(bq["q"], key=int)
+    base = str(params["buffer"]["q"])
+    stale = not_this_run(bq["q"][base], res) if base in bq["q"] else []
+    n = sum(len(estimators) for flows in bq["q"].get(base, {}).values() for splits in flows.values()
+            for keys in splits.values() for estimators in keys.values())
+    baseline = (f"none is this run's q = {base}" if base not in bq["q"] else
+                f"q = {base} is the run they were measured beside" if stale else f"q = {base} is this run")
+    note = (f"**That q = {base} is not this run's** ({len(stale)} of {n} numbers differ, e.g. {stale[0]}): the "
+            "table holds another state of the method, and `python -m experiments.buffer_q` measures it again. "
+            if stale else "")
     rows = []
     for s in bq["settings"]:
         for q in qs:
@@ -368,15 +395,28 @@ def buffer_q_section(params: dict, res, published: dict) -> list[str]:
     val = {q: np.mean([splits["val"]["position.20"]["ours"]["value"] for s in bq["settings"]
                        for splits in bq["q"][q][s].values()]) for q in qs}
     best = min(qs, key=val.get)
+
+    def met(key, ok) -> str:  # how many of ours' test cells meet a target, ok(setting, value), at each q
+        counts = []
+        for q in qs:
+            cells = [(s, splits["test"][key]["ours"]["value"]) for s in bq["settings"]
+                     for splits in bq["q"][q][s].values()]
+            counts.append(f"{sum(ok(s, v) for s, v in cells)} of {len(cells)} at q = {q}")
+        return ", ".join(counts)
+    bounds = ", ".join(sorted({fmt(LABEL_BOUNDS.get(s, 1.0), 2) for s in bq["settings"]}))
+    targets = (f"On test, ours meets the label target (>= {bounds}) in "
+               f"{met('label_accuracy', lambda s, v: v >= LABEL_BOUNDS.get(s, 1.0))}; position at step 1 <= "
+               f"{STEP1_BOUND} px in {met('position.1', lambda s, v: v <= STEP1_BOUND)}; velocity at step 1 <= "
+               f"{STEP1_BOUND} px/frame in {met('velocity.1', lambda s, v: v <= STEP1_BOUND)}. ")
     return ["## The buffer size", "",
             f"Label accuracy and position error at step 20 (pixels) with 95% intervals for q = {', '.join(qs)} "
-            f"buffer frames, val and test: q = {params['buffer']['q']} is this run, each other q a DVC experiment "
+            f"buffer frames, val and test: {baseline}, each other q a DVC experiment "
             f"on the same data (`python -m experiments.buffer_q`, measured at {bq['commit']}; "
             "`dvc exp run -S buffer.q=5` reruns the flow, proposal, train and evaluate stages). "
-            f"On val, ours' step-20 error averaged over these cells is lowest at q = {best} "
+            f"{note}On val, ours' step-20 error averaged over these cells is lowest at q = {best} "
             f"({', '.join(f'q = {q}: {val[q]:.2f} px' for q in qs)}); q = {params['buffer']['q']} stays the default "
             "because it is the thesis's buffer, so the tables above compare with the published ones. "
-            "The figure draws the test split. ![buffer size](figures/buffer_q.png)", "",
+            f"{targets}The figure draws the test split. ![buffer size](figures/buffer_q.png)", "",
             table(["setting", "q", "flow", "estimator", *(f"{what} {split}" for split in SCORED_SPLITS
                                                         for what in ("label accuracy", "pos 20"))], rows), ""]
 

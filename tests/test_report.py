@@ -1,0 +1,78 @@
+"""The report's buffer-size section: whether the experiments beside it were measured against this run, and which
+targets each buffer size meets."""
+
+import copy
+import json
+import subprocess
+
+import yaml
+
+from experiments.buffer_q import KEYS, SETTINGS, stages
+from pipeline.report import buffer_q_section, not_this_run
+from stages import paths
+from stages.report import Results
+from tests.conftest import BIN, ROOT
+
+
+class Measured(Results):
+    """This run's metrics under root, beside the buffer-size experiments `bq` (experiments/buffer_q.json's shape)."""
+
+    def __init__(self, root, bq: dict):
+        super().__init__(root)
+        self.bq = bq
+
+    def buffer_q(self) -> dict:
+        return self.bq
+
+
+def cells(value: dict) -> dict:
+    """{setting: {flow: {split: {key: {estimator: {value, ci}}}}}} with value[key] for ours, and the thesis's 1 more."""
+    row = lambda v: {"value": v, "ci": [v - 0.01, v + 0.01]}  # noqa: E731
+    return {s: {f: {split: {k: {"ours": row(value[k]), "thesis": row(value[k] + 1)} for k in KEYS}
+                    for split in ("val", "test")} for f in ("farneback", "spynet")} for s in SETTINGS}
+
+
+def written(root, numbers: dict) -> None:
+    """compare.json files under root that hold `numbers` (the shape of `cells`)."""
+    for setting, flows in numbers.items():
+        for flow, splits in flows.items():
+            for split, keys in splits.items():
+                path = paths.evaluation(setting, flow, "buffer_flow", "compare", root=root, split=split)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(keys))
+
+
+def test_the_buffer_size_table_says_whether_its_baseline_is_this_run(tmp_path, smoke_params):
+    base = str(smoke_params["buffer"]["q"])
+    bq = {"commit": "abc1234", "settings": list(SETTINGS),
+          "q": {base: cells({"label_accuracy": 0.85, "position.1": 0.30, "position.20": 12.0, "velocity.1": 0.20}),
+                "8": cells({"label_accuracy": 0.95, "position.1": 0.20, "position.20": 8.0, "velocity.1": 0.30})}}
+    written(tmp_path, bq["q"][base])
+    res = Measured(tmp_path, bq)
+    assert not_this_run(bq["q"][base], res) == []
+    text = buffer_q_section(smoke_params, res, {})[2]
+    assert f"q = {base} is this run," in text and "not this run's" not in text
+    assert (f"label target (>= 0.90) in 0 of 4 at q = {base}, 4 of 4 at q = 8; position at step 1 <= 0.25 px in "
+            f"0 of 4 at q = {base}, 4 of 4 at q = 8; velocity at step 1 <= 0.25 px/frame in 4 of 4 at q = {base}, "
+            "0 of 4 at q = 8.") in text
+    assert "lowest at q = 8" in text
+
+    changed = copy.deepcopy(bq["q"][base])
+    changed["friction"]["farneback"]["test"]["position.20"]["ours"]["value"] += 1.0
+    written(tmp_path, changed)
+    stale = not_this_run(bq["q"][base], res)
+    assert stale == ["friction/farneback test position.20 ours: 12.000 there, 13.000 here"]
+    text = buffer_q_section(smoke_params, res, {})[2]
+    assert f"q = {base} is this run," not in text and f"(1 of 64 numbers differ, e.g. {stale[0]})" in text
+
+    other = {**smoke_params, "buffer": {**smoke_params["buffer"], "q": 4}}  # a q that was never measured
+    assert "none is this run's q = 4," in buffer_q_section(other, res, {})[2]
+
+
+def test_the_buffer_size_experiments_run_the_evaluate_stages_whose_numbers_they_read():
+    flows = yaml.safe_load((ROOT / "params.yaml").read_text())["grid"]["flows"]  # the grid dvc.yaml's matrix reads
+    listed = subprocess.run([str(BIN / "dvc"), "stage", "list", "--name-only"], cwd=ROOT, capture_output=True,
+                            text=True, check=True).stdout.split()
+    names = stages(flows)
+    assert names == [f"evaluate@{s}-{f}-buffer_flow" for s in ("friction", "mass_friction") for f in flows]
+    assert set(names) <= set(listed)
