@@ -309,12 +309,8 @@ def ablation(params: dict, settings) -> dict:
     switched to its other choice in turn: label accuracy, detection mIoU, position error at steps 1 and 20,
     velocity error at step 1, reconstruction MSE, each setting; the thesis's estimator (every part its own)
     beside them."""
+    from pipeline.report import ablation_row as row
     from stages.evaluate import evaluate_split
-
-    def row(m: dict) -> dict:
-        return {"label_accuracy": m["label_accuracy"], "miou": m["detection"]["miou"],
-                "position_1": m["position_error"]["1"]["mean"], "position_20": m["position_error"]["20"]["mean"],
-                "velocity_1": m["velocity_error"]["1"]["mean"], "recon_mse": m["recon_mse"]}
 
     out, pooled = {}, {}
     for setting in settings:

@@ -315,6 +315,13 @@ ABLATED = (("label acc", "label_accuracy", 3), ("mIoU", "miou", 4), ("pos 1", "p
            ("pos 20", "position_20", 2), ("vel 1", "velocity_1", 3), ("recon MSE", "recon_mse", 5))
 
 
+def ablation_row(m: dict) -> dict:
+    """An estimator's metrics (an evaluate stage's ours.json or thesis.json) as the ablation's rows hold them."""
+    return {"label_accuracy": m["label_accuracy"], "miou": m["detection"]["miou"],
+            "position_1": m["position_error"]["1"]["mean"], "position_20": m["position_error"]["20"]["mean"],
+            "velocity_1": m["velocity_error"]["1"]["mean"], "recon_mse": m["recon_mse"]}
+
+
 def parts_section(params: dict, res, published: dict) -> list[str]:
     """Ours on val as configured and with each part (pipeline.deanimate.PARTS) switched in turn
     (experiments/choices.json "ablation"), the thesis's estimator beside: what each part buys."""
@@ -334,6 +341,15 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
     diffs = [[labels[name], *(marked(diff[k], d) for k, d in (("label_accuracy", 3), ("position.1", 3),
                                                               ("position.20", 2)))] for name, diff in pairs.items()]
     picked = rule_picks({name: diff for name, diff in pairs.items() if name in ab.get("parts", [])})
+    # Its rows of ours as configured and of the thesis's estimator are this run's val numbers, or it was measured
+    # on another state of the method.
+    here = {(s, e): res.eval(s, "farneback", MAIN_INPUT, e, split="val") for s in ab["settings"] for e in ESTIMATORS}
+    stale = [f"{s}/{e}" for (s, e), m in here.items()
+             if m is None or ablation_row(m) != {k: ab["settings"][s][e][k] for k in ablation_row(m)}]
+    baseline = ("Its rows of ours as configured and of the thesis's estimator are this run's val numbers. " if not stale
+                else f"**Its rows of ours as configured and of the thesis's estimator are not this run's val numbers** "
+                f"({', '.join(stale)}): the table holds another state of the method, and `python -m experiments.choices "
+                "--only ablation` measures it again. ")
     paired_table = ["Each switched part (and the thesis's estimator) minus ours as configured, on every setting's val "
                     "simulations together, with the 95% interval of the paired bootstrap over simulations; "
                     "**better** or **worse** where it excludes zero, ≈ where no difference was measured (the rule of "
@@ -344,8 +360,8 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
             "Ours on the val windows (farneback) as configured, then with one part at a time switched to its "
             "other choice: the thesis's, or where ours is the thesis's, the alternative "
             "(`dvc exp run -S evaluate.<part>=<value>` runs the same on the whole grid; "
-            f"`python -m experiments.choices --only ablation`, measured at {ab['commit']}). The configured parts: "
-            + ", ".join(f"`{k}: {yaml_value(ev[k])}`" for k in ab.get("parts", [])) + ". "
+            f"`python -m experiments.choices --only ablation`, measured at {ab['commit']}). {baseline}The configured "
+            "parts: " + ", ".join(f"`{k}: {yaml_value(ev[k])}`" for k in ab.get("parts", [])) + ". "
             f"Averaged over the settings, ours' step-20 error on val is {np.mean(means['ours']):.2f} px as configured; "
             f"the part whose loss costs most there is `{worst}` ({np.mean(means[worst]):.2f} px without it). "
             "The test split was scored once, as configured: the tables above.", "",
@@ -559,6 +575,10 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                      f"measured at {spynet['commit']})",
                      "SpyNet EPE in the sphere masks, val (px)",
                      " / ".join(fmt(r["epe"][s]["mask"], 3) for s in settings if s in r["epe"])])
+    spynet_val = {s: (res.flow(s, "spynet") or {}).get("flow_epe", {}).get("val") for s in settings}
+    if spynet and all(spynet_val.values()):  # beside the rows above, measured at a commit: this run's model
+        rows.append(["SpyNet as configured, this run's (the flow stage's)", "SpyNet EPE in the sphere masks, val (px)",
+                     " / ".join(fmt(spynet_val[s]["mask"], 3) for s in settings)])
     floor = (ch or {}).get("spynet_floor", {})
     for name, by in floor.get("settings", {}).items():
         what = ("the zero flow (a SpyNet whose output died)" if name == "zero flow" else

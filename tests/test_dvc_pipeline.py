@@ -252,6 +252,13 @@ def test_the_choices_experiment_measures_on_val(repo):
             assert 0 <= out["evidence"][s]["launch_share"] <= 1
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):
             assert r["spheres"] > 0 and 0 <= r["ours"] <= 1 and 0 <= r["thesis"] <= 1
+        # its rows of ours as configured and of the thesis's estimator are the evaluate stages' val numbers, bit for
+        # bit (the report's ablation section says whether they still are)
+        from pipeline.report import ablation_row
+        for s in settings:
+            for e in ("ours", "thesis"):
+                m = json.loads((repo / "metrics" / s / "farneback" / "buffer_flow" / "val" / f"{e}.json").read_text())
+                assert ablation_row(m) == {k: out["ablation"]["settings"][s][e][k] for k in ablation_row(m)}, (s, e)
         # the configured SpyNet is the train_spynet stage's: its val EPE is the flow stage's
         epe = json.loads((repo / "metrics" / "flow" / "mass" / "spynet.json").read_text())["flow_epe"]["val"]["mask"]
         assert np.isclose(spynet["as configured"]["epe"]["mass"]["mask"], epe)

@@ -1,5 +1,5 @@
-"""The report's buffer-size section: whether the experiments beside it were measured against this run, and which
-targets each buffer size meets."""
+"""The report's sections of experiments measured at a commit (the buffer size, the ablation) say whether they were
+measured against this run; the buffer size's, which targets each q meets."""
 
 import copy
 import json
@@ -8,21 +8,25 @@ import subprocess
 import yaml
 
 from experiments.buffer_q import KEYS, SETTINGS, stages
-from pipeline.report import buffer_q_section, not_this_run
+from pipeline.report import ablation_row, buffer_q_section, not_this_run, parts_section
 from stages import paths
 from stages.report import Results
 from tests.conftest import BIN, ROOT
 
 
 class Measured(Results):
-    """This run's metrics under root, beside the buffer-size experiments `bq` (experiments/buffer_q.json's shape)."""
+    """This run's metrics under root, beside the buffer-size experiments `bq` (experiments/buffer_q.json's shape)
+    and the choices' experiments `choices` (experiments/choices.json's)."""
 
-    def __init__(self, root, bq: dict):
+    def __init__(self, root, bq: dict | None = None, choices: dict | None = None):
         super().__init__(root)
-        self.bq = bq
+        self._bq, self._choices = bq, choices
 
-    def buffer_q(self) -> dict:
-        return self.bq
+    def buffer_q(self) -> dict | None:
+        return self._bq
+
+    def choices(self) -> dict | None:
+        return self._choices
 
 
 def cells(value: dict) -> dict:
@@ -76,3 +80,24 @@ def test_the_buffer_size_experiments_run_the_evaluate_stages_whose_numbers_they_
     names = stages(flows)
     assert names == [f"evaluate@{s}-{f}-buffer_flow" for s in ("friction", "mass_friction") for f in flows]
     assert set(names) <= set(listed)
+
+
+def test_the_ablation_says_whether_its_configured_rows_are_this_runs_val(tmp_path, smoke_params):
+    def metrics(v: float) -> dict:  # an evaluate stage's ours.json or thesis.json, as far as the ablation reads it
+        return {"label_accuracy": 0.9, "detection": {"miou": 0.99}, "position_error": {"1": {"mean": v / 20},
+                "20": {"mean": v}}, "velocity_error": {"1": {"mean": v / 30}}, "recon_mse": 3e-4}
+
+    for s in SETTINGS:
+        for e, v in (("ours", 5.0), ("thesis", 20.0)):
+            path = paths.evaluation(s, "farneback", "buffer_flow", e, root=tmp_path, split="val")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(metrics(v)))
+    ab = {"commit": "abc1234", "parts": ["detector"], "paired": {},
+          "settings": {s: {"ours": ablation_row(metrics(5.0)), "thesis": ablation_row(metrics(20.0)),
+                           "detector": {**ablation_row(metrics(9.0)), "value": "thesis"}} for s in SETTINGS}}
+    text = parts_section(smoke_params, Measured(tmp_path, choices={"ablation": ab}), {})[2]
+    assert "Its rows of ours as configured and of the thesis's estimator are this run's val numbers." in text
+
+    ab["settings"]["friction"]["thesis"]["position_20"] = 21.0
+    text = parts_section(smoke_params, Measured(tmp_path, choices={"ablation": ab}), {})[2]
+    assert "are not this run's val numbers** (friction/thesis)" in text
