@@ -575,10 +575,14 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                      f"measured at {spynet['commit']})",
                      "SpyNet EPE in the sphere masks, val (px)",
                      " / ".join(fmt(r["epe"][s]["mask"], 3) for s in settings if s in r["epe"])])
-    spynet_val = {s: (res.flow(s, "spynet") or {}).get("flow_epe", {}).get("val") for s in settings}
-    if spynet and all(spynet_val.values()):  # beside the rows above, measured at a commit: this run's model
-        rows.append(["SpyNet as configured, this run's (the flow stage's)", "SpyNet EPE in the sphere masks, val (px)",
-                     " / ".join(fmt(spynet_val[s]["mask"], 3) for s in settings)])
+    # The rows above were measured at a commit: where their configured SpyNet's EPE is not this run's flow stage's,
+    # this run's beside them (the model has changed since).
+    here = {s: (res.flow(s, "spynet") or {}).get("flow_epe", {}).get("val") for s in settings}
+    then = spynet.get("settings", {}).get("as configured", {}).get("epe", {})
+    if spynet and all(here.values()) and any((then.get(s) or {}).get("mask") != here[s]["mask"] for s in settings):
+        rows.append(["SpyNet as configured, this run's (the flow stage's; **not the model the SpyNet rows above "
+                     "measured**)", "SpyNet EPE in the sphere masks, val (px)",
+                     " / ".join(fmt(here[s]["mask"], 3) for s in settings)])
     floor = (ch or {}).get("spynet_floor", {})
     for name, by in floor.get("settings", {}).items():
         what = ("the zero flow (a SpyNet whose output died)" if name == "zero flow" else

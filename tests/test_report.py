@@ -8,7 +8,7 @@ import subprocess
 import yaml
 
 from experiments.buffer_q import KEYS, SETTINGS, stages
-from pipeline.report import ablation_row, buffer_q_section, not_this_run, parts_section
+from pipeline.report import ablation_row, buffer_q_section, choices_section, not_this_run, parts_section
 from stages import paths
 from stages.report import Results
 from tests.conftest import BIN, ROOT
@@ -101,3 +101,24 @@ def test_the_ablation_says_whether_its_configured_rows_are_this_runs_val(tmp_pat
     ab["settings"]["friction"]["thesis"]["position_20"] = 21.0
     text = parts_section(smoke_params, Measured(tmp_path, choices={"ablation": ab}), {})[2]
     assert "are not this run's val numbers** (friction/thesis)" in text
+
+
+def test_the_spynet_rows_get_this_runs_epe_beside_them_only_where_it_is_not_theirs(tmp_path, smoke_params):
+    settings = smoke_params["grid"]["settings"]
+    epe = {s: 0.5 + i / 10 for i, s in enumerate(settings)}
+    for s in settings:
+        path = paths.flow_metrics(s, "spynet", root=tmp_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"flow_epe": {"val": {"mask": epe[s]}}}))
+    spynet = {"commit": "abc1234", "settings": {"as configured": {
+        "train_s": None, "ms_per_pair": 20.0, "epe": {s: {"mask": epe[s]} for s in settings}}}}
+
+    def rows() -> list[str]:
+        res = Measured(tmp_path, choices={"commit": "abc1234", "spynet": spynet})
+        text = "\n".join(choices_section(smoke_params, res, {}))
+        return [line for line in text.splitlines() if line.startswith("| SpyNet as configured")]
+
+    assert len(rows()) == 1
+    spynet["settings"]["as configured"]["epe"][settings[0]]["mask"] += 0.01  # measured on another model
+    assert len(rows()) == 2 and "this run's" in rows()[1] and rows()[1].endswith(
+        " | " + " / ".join(f"{epe[s]:.3f}" for s in settings) + " |")
