@@ -343,9 +343,9 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
     picked = rule_picks({name: diff for name, diff in pairs.items() if name in ab.get("parts", [])})
     # Its rows of ours as configured and of the thesis's estimator are this run's val numbers, or it was measured
     # on another state of the method.
-    here = {(s, e): res.eval(s, "farneback", MAIN_INPUT, e, split="val") for s in ab["settings"] for e in ESTIMATORS}
-    stale = [f"{s}/{e}" for (s, e), m in here.items()
-             if m is None or ablation_row(m) != {k: ab["settings"][s][e][k] for k in ablation_row(m)}]
+    stale = [f"{s}/{e}" for s in ab["settings"] for e in ESTIMATORS
+             if (m := res.eval(s, "farneback", MAIN_INPUT, e, split="val")) is None
+             or (row := ablation_row(m)) != {k: ab["settings"][s][e][k] for k in row}]
     baseline = ("Its rows of ours as configured and of the thesis's estimator are this run's val numbers. " if not stale
                 else f"**Its rows of ours as configured and of the thesis's estimator are not this run's val numbers** "
                 f"({', '.join(stale)}): the table holds another state of the method, and `python -m experiments.choices "
@@ -419,9 +419,9 @@ def buffer_q_section(params: dict, res, published: dict) -> list[str]:
                      for splits in bq["q"][q][s].values()]
             counts.append(f"{sum(ok(s, v) for s, v in cells)} of {len(cells)} at q = {q}")
         return ", ".join(counts)
-    bounds = ", ".join(sorted({fmt(LABEL_BOUNDS.get(s, 1.0), 2) for s in bq["settings"]}))
+    bounds = ", ".join(sorted({fmt(label_bound(s), 2) for s in bq["settings"]}))
     targets = (f"On test, ours meets the label target (>= {bounds}) in "
-               f"{met('label_accuracy', lambda s, v: v >= LABEL_BOUNDS.get(s, 1.0))}; position at step 1 <= "
+               f"{met('label_accuracy', lambda s, v: v >= label_bound(s))}; position at step 1 <= "
                f"{STEP1_BOUND} px in {met('position.1', lambda s, v: v <= STEP1_BOUND)}; velocity at step 1 <= "
                f"{STEP1_BOUND} px/frame in {met('velocity.1', lambda s, v: v <= STEP1_BOUND)}. ")
     return ["## The buffer size", "",
@@ -780,6 +780,11 @@ MIOU_BOUND = 0.996          # detection mIoU
 TIME_BOUND = 0.050          # s per prediction on this machine's CPU
 
 
+def label_bound(setting: str) -> float:
+    """The label-accuracy target of a setting (LABEL_BOUNDS; 1.0 elsewhere)."""
+    return LABEL_BOUNDS.get(setting, 1.0)
+
+
 # The reference rollouts that each put one of our error sources right (pipeline.evaluation.REFERENCES): what it
 # costs alone is ours minus the reference's.
 FIXES = (("our state", "gt_state_cnn_labels"), ("our spin", "estimate_true_spin"),
@@ -897,7 +902,7 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
                     f"90th percentile {fmt(p20['p90'], 2)}",
                     sources_left(m, "position_error", k20, "window_sd", pub["position_sd"][-1]),
                     minus(s, flow, f"position_window_sd.{k20}", pub["position_sd"][-1]))
-            bound = LABEL_BOUNDS.get(s, 1.0)
+            bound = label_bound(s)
             row("label accuracy", cell, m["label_accuracy"], bound, True, 4, left=labels_left(m),
                 ci=minus(s, flow, "label_accuracy", bound))
             row("reconstruction MSE", cell, m["recon_mse"], RECON_BOUND, False, 4,
