@@ -446,6 +446,16 @@ def early_bounce(params: dict, settings) -> dict:
     return module_constant(params, settings, "pipeline.deanimate", "EARLY_BOUNCE", EARLY_BOUNCES, _spin_and_steps)
 
 
+def launch_velocity(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.LAUNCH_VELOCITY` (the velocity at t+q of a sphere that slid inside the
+    last two frames since its launch: the launch's where it starts rolling there, also where it slides on, or the
+    buffer quadratic's): the spin error at t+q and the position errors, each setting."""
+    from pipeline.deanimate import LAUNCH_VELOCITIES
+
+    return module_constant(params, settings, "pipeline.deanimate", "LAUNCH_VELOCITY", LAUNCH_VELOCITIES,
+                           _spin_and_steps)
+
+
 def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
     """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
     not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
@@ -493,6 +503,7 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "spin_braking": spin_braking, "through": through,
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
         "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision, "early_bounce": early_bounce,
+        "launch_velocity": launch_velocity,
         "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
         "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)}}
 

@@ -32,9 +32,9 @@ from pipeline.camera import Camera
 from pipeline.cnn_inputs import flow_boxes, proposal_input
 from pipeline.detection import detect
 from pipeline.errors import ConfigError
-from pipeline.evidence import label_evidence
+from pipeline.evidence import ACCEL_SD, friction_columns, label_evidence
 from pipeline.flow import farneback, gray, spynet_flows
-from pipeline.launch import ROLLING, launch_spin, still_sliding
+from pipeline.launch import ROLLING, launch_deceleration, launch_speed, launch_spin, still_sliding
 from pipeline.metrics import mean_l1
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.precision import classifier, for_inference
@@ -101,6 +101,17 @@ WALL_ITERATIONS = 1
 # but not the step-20 error (experiments/choices.json, "early_bounce").
 EARLY_BOUNCES = ("skip", "launch")
 EARLY_BOUNCE = "skip"
+# The velocity at t+q of a sphere that slid inside the buffer's last two frames since its launch without spin:
+# the buffer's (pipeline.motion.our_velocity: the slope at t+q of the quadratic through the three centres, which
+# has no kink where the sphere starts rolling between them), or the launch's (`Deanimator.launch_velocity`):
+# "rolled", where it starts rolling by t+q; "slid", also where it slides on; "none", never. Taken where the second
+# difference is the launch's within LAUNCH_AGREEMENT px/frame^2 (three times the noise the evidence expects of it:
+# the sphere met nothing since). On val both lower the step-1 position error, every setting together, by 0.006 px
+# (the interval excludes zero) and leave the step-20 error's interval across zero, so the rule keeps "none"
+# (experiments/choices.json, "launch_velocity").
+LAUNCH_VELOCITIES = ("rolled", "slid", "none")
+LAUNCH_VELOCITY = "none"
+LAUNCH_AGREEMENT = 3 * ACCEL_SD
 
 
 def bounce_start(tau: float, launched: float, least: int = 1) -> int | None:
@@ -221,7 +232,8 @@ def check_choices() -> None:
     for name, value, choices in (("SPIN_BRAKING", SPIN_BRAKING, BRAKINGS), ("THROUGH", THROUGH, THROUGHS),
                                  ("REPLAY_START", REPLAY_START, REPLAY_STARTS), ("WALL_SPIN", WALL_SPIN, WALL_SPINS),
                                  ("WALL_OR_COLLISION", WALL_OR_COLLISION, WALL_OR_COLLISIONS),
-                                 ("EARLY_BOUNCE", EARLY_BOUNCE, EARLY_BOUNCES)):
+                                 ("EARLY_BOUNCE", EARLY_BOUNCE, EARLY_BOUNCES),
+                                 ("LAUNCH_VELOCITY", LAUNCH_VELOCITY, LAUNCH_VELOCITIES)):
         if value not in choices:
             raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
 
@@ -289,6 +301,26 @@ class Deanimator:
         launched = None if first is None else first + len(circles) - 1  # frames from the launch to t+q
         weights = probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera, launched)
         return weights.argmax(1), weights / np.maximum(weights.sum(1, keepdims=True), 1e-300)
+
+    def launch_velocity(self, circles: np.ndarray, velocity_px: np.ndarray, first: int | None,
+                        posterior: np.ndarray) -> np.ndarray:
+        """velocity_px (N, 2), where LAUNCH_VELOCITY says, the launch's speed at t+q (`launch_speed`, its
+        expectation under the labels' posterior (N, labels)) along the motion: for the spheres that the launch
+        without spin, `first` (as in `predict`), says slid inside the last two frames ("rolled": and rolled by
+        t+q), whose second difference there is the launch's (within LAUNCH_AGREEMENT, the most likely label's)."""
+        q = len(circles)
+        if LAUNCH_VELOCITY == "none" or first is None or q < 3 or not len(velocity_px):
+            return velocity_px
+        launched, slide = float(first + q - 1), self.replay.sliding  # frames from the launch to t+q
+        m = buffer_motion(circles[..., :2])
+        columns = friction_columns(self.meta["labels"], self.replay)
+        decel = self.replay.rolling_decelerations(circles[-1, :, 2])[:, columns]  # (N, labels)
+        speed, slid, rolled = launch_speed(m.speed, launched, slide, decel)
+        likeliest = (np.arange(len(m.speed)), posterior.argmax(1))
+        agree = np.abs(m.seen - launch_deceleration(m.speed, launched, slide, decel)[likeliest]) <= LAUNCH_AGREEMENT
+        taken = (agree & slid[likeliest] & (rolled[likeliest] | (LAUNCH_VELOCITY == "slid"))
+                 & (m.size[:, 0] <= self.replay.collision))
+        return np.where(taken[:, None], (posterior * speed).sum(axis=1)[:, None] * m.along, velocity_px)
 
     def rollout(self, balls, positions, velocities, spins, steps: int, render_steps=(), orientations=None):
         """World states (steps + 1, N, 13) from the given state, and {step: rendered frame} for render_steps."""
@@ -699,6 +731,8 @@ class Deanimator:
             last = np.column_stack([fitted_centre(circles[..., :2], circles[-1, :, 2], self.replay), circles[-1, :, 2]])
         else:
             last = circles[-1]
+        if self.replay is not None and self.parts["velocity"] == "buffer":  # ours
+            velocity_px = self.launch_velocity(circles, velocity_px, first, posterior)
         radii = self.camera.sphere_radius_m(last[:, 2])
         positions = self.camera.sphere_centre(last[:, :2], radii)
         velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)

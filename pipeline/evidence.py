@@ -119,10 +119,14 @@ def appearance_likelihood(circles: np.ndarray, colours: np.ndarray, labels: list
     return _floored(size, APPEARANCE_FLOOR) * _floored(colour, APPEARANCE_FLOOR)
 
 
+def friction_columns(labels: list[dict], replay) -> list[int]:
+    """Each label's column among `replay.rolling_frictions` (KeyError: a friction the replay lacks)."""
+    index = {float(f): j for j, f in enumerate(replay.rolling_frictions)}
+    return [index[float(row["rolling_friction"])] for row in labels]
+
+
 def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera,
                    launched: float | None = None) -> np.ndarray:
     """(N, labels): the motion's, the size's and the colour's likelihood of each label."""
-    index = {float(f): j for j, f in enumerate(replay.rolling_frictions)}
-    column = [index[float(row["rolling_friction"])] for row in labels]  # KeyError: a friction the replay lacks
-    return (friction_likelihood(circles, replay, launched)[:, column]
+    return (friction_likelihood(circles, replay, launched)[:, friction_columns(labels, replay)]
             * appearance_likelihood(circles, colours, labels, camera))

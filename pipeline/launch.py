@@ -51,13 +51,13 @@ def _distances(v0: np.ndarray, times, slide: float, brake: np.ndarray, decel: np
     return out
 
 
-def launch_deceleration(speed: np.ndarray, launched: float, slide: float, decel: np.ndarray) -> np.ndarray:
-    """(N, K) the second difference along the motion (a deceleration) of the last three centres of spheres
-    launched without spin `launched` frames before the last centre, whose central difference there has size
-    `speed` (N,), under each rolling deceleration `decel` (N, K); px and frames. From the launch speed v0 that
-    gives that central difference: the distance over the two frames is linear in v0 where the sphere slides or
-    rolls throughout them and quadratic where it starts rolling between them; it grows with v0, so one of the
-    three solutions lies in its own range (a sphere that stops inside them: as if it rolled on, off by < 0.1 px)."""
+def _launch_fit(speed: np.ndarray, launched: float, slide: float, decel: np.ndarray):
+    """The launch speed v0 (N, K) that gives the central difference `speed` (N,) of the last three centres of
+    spheres launched without spin `launched` frames before the last centre, under each rolling deceleration
+    `decel` (N, K); with the rate k that ends the slide (it rolls at t = v0 / k) and c g / r (px and frames).
+    The distance over the two frames is linear in v0 where the sphere slides or rolls throughout them and
+    quadratic where it starts rolling between them; it grows with v0, so one of the three solutions lies in its
+    own range (a sphere that stops inside them: as if it rolled on, off by < 0.1 px)."""
     t0, t2 = launched - 2.0, launched
     d = 2 * np.broadcast_to(np.asarray(speed, dtype=float)[:, None], decel.shape)
     brake = 7.0 / 5.0 * decel  # c g / r: decel / ROLLING
@@ -68,6 +68,24 @@ def launch_deceleration(speed: np.ndarray, launched: float, slide: float, decel:
     a, b = (slide - decel) / (2 * k ** 2), rho * t2 + decel * t2 / k - t0
     c = slide * t0 ** 2 / 2 - decel * t2 ** 2 / 2 - d
     between = (-b + np.sqrt(np.maximum(b ** 2 - 4 * a * c, 0.0))) / (2 * a)
-    v0 = np.where(sliding >= k * t2, sliding, np.where(rolling <= k * t0, rolling, between))
-    x0, x1, x2 = _distances(v0, (t0, launched - 1.0, t2), slide, brake, decel, k)
+    return np.where(sliding >= k * t2, sliding, np.where(rolling <= k * t0, rolling, between)), k, brake
+
+
+def launch_deceleration(speed: np.ndarray, launched: float, slide: float, decel: np.ndarray) -> np.ndarray:
+    """(N, K) the second difference along the motion (a deceleration) of the last three centres of spheres
+    launched without spin `launched` frames before the last centre, whose central difference there has size
+    `speed` (N,), under each rolling deceleration `decel` (N, K); px and frames (`_launch_fit`)."""
+    v0, k, brake = _launch_fit(speed, launched, slide, decel)
+    x0, x1, x2 = _distances(v0, (launched - 2.0, launched - 1.0, launched), slide, brake, decel, k)
     return -(x2 - 2 * x1 + x0)
+
+
+def launch_speed(speed: np.ndarray, launched: float, slide: float, decel: np.ndarray):
+    """For the spheres of `launch_deceleration` (the same arguments), each (N, K): the speed at the last centre,
+    whether they slid after the first of the last three centres, and whether they roll at the last. Where they
+    start rolling between those centres, the quadratic through them has no kink there and the launch has."""
+    v0, k, _ = _launch_fit(speed, launched, slide, decel)
+    t_roll = v0 / np.maximum(k, 1e-12)
+    v_roll = v0 - slide * t_roll
+    out = np.where(launched <= t_roll, v0 - slide * launched, v_roll - decel * (launched - t_roll))
+    return np.maximum(out, 0.0), t_roll > launched - 2.0, t_roll < launched

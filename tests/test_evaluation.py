@@ -11,7 +11,7 @@ from pipeline.deanimate import Deanimator, renderer_calibration, start_flows
 from pipeline.errors import DataError
 from pipeline.dataset import load_simulation, write_simulation
 from pipeline.evidence import friction_likelihood
-from pipeline.launch import launch_deceleration, launch_spin
+from pipeline.launch import launch_deceleration, launch_speed, launch_spin
 from pipeline.evaluation import (CONDITIONS, SLIP_SPEED, TRUE_SPINS, Score, StepErrors, conditions, contact_speed,
                                  score_window)
 from pipeline.generate import simulate
@@ -524,6 +524,32 @@ def test_ours_plays_a_bounce_right_after_the_launch_from_the_launch(tmp_path, mo
     assert abs(spin_about_vertical() - z) < 0.12 * abs(z), (spin_about_vertical(), z)
     monkeypatch.setattr("pipeline.deanimate.EARLY_BOUNCE", "skip")
     assert spin_about_vertical() == 0.0
+
+
+@pytest.mark.parametrize("friction", [0, 1])
+def test_launch_speed_is_pybullets_through_the_change_to_rolling(friction):
+    """A sphere launched without spin, frame by frame: the speed at the last of three centres that `launch_speed`
+    gives for its own rolling friction is PyBullet's to 0.1 px/frame (while it slides, its frames' displacements
+    lag its speed by a substep's half of the deceleration, 0.09), and it says which frames it slid in and rolled
+    at; where it starts rolling between the centres, the launch's is nearer than the slope of the quadratic through
+    them, which is off by up to more than 0.3."""
+    params = composed()
+    states, ball, cam = sliding_sphere(params, 2.0, 10, x0=-0.4, friction=friction)
+    px = cam.project(states[:, 0:3])
+    speeds = np.linalg.norm(cam.velocity_to_pixels(states[:, 0:3], states[:, 7:10], 30), axis=1)
+    replay = Replay(cam, params["world"], 30, [float(c) for c in params["world"]["rolling_frictions"]])
+    decel = replay.rolling_decelerations(np.array([float(cam.sphere_radius_px(ball.radius, ball.radius))]))
+    rolls = np.abs(states[:, 7] - ball.radius * states[:, 11]) < 1e-3  # the contact point at rest
+    quadratic = []  # its error where the sphere starts rolling between the centres
+    for e in range(2, len(px)):
+        c1, c2, c3 = px[e - 2], px[e - 1], px[e]
+        speed, slid, rolled = (x[0, friction] for x in launch_speed(np.array([np.linalg.norm(c3 - c1) / 2]),
+                                                                      float(e), replay.sliding, decel))
+        assert abs(speed - speeds[e]) < 0.1 and slid == (not rolls[e - 2]) and rolled == rolls[e]
+        if slid and rolled:
+            quadratic.append(abs(np.linalg.norm((c3 - c1) / 2 + (c3 - 2 * c2 + c1)) - speeds[e]))
+            assert abs(speed - speeds[e]) < quadratic[-1]
+    assert max(quadratic) > 0.3
 
 
 @pytest.mark.parametrize("friction", [0, 1])
