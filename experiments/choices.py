@@ -456,6 +456,15 @@ def launch_velocity(params: dict, settings) -> dict:
                            _spin_and_steps)
 
 
+def bounce_spin(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.BOUNCE_SPIN` (the spin about the vertical before a wall bounce in the
+    buffer's last frame: fitted to where the sphere lands along the wall, or the launch's): the spin errors at
+    t+q and the position errors, each setting."""
+    from pipeline.deanimate import BOUNCE_SPINS
+
+    return module_constant(params, settings, "pipeline.deanimate", "BOUNCE_SPIN", BOUNCE_SPINS, _spin_and_steps)
+
+
 def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
     """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
     not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
@@ -503,7 +512,7 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "spin_braking": spin_braking, "through": through,
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
         "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision, "early_bounce": early_bounce,
-        "launch_velocity": launch_velocity,
+        "launch_velocity": launch_velocity, "bounce_spin": bounce_spin,
         "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
         "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)}}
 

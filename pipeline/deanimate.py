@@ -112,6 +112,14 @@ EARLY_BOUNCE = "skip"
 LAUNCH_VELOCITIES = ("rolled", "slid", "none")
 LAUNCH_VELOCITY = "none"
 LAUNCH_AGREEMENT = 3 * ACCEL_SD
+# The spin about the vertical that a sphere carried through a wall bounce in the buffer's last frame (the one-frame
+# replay) has before it, which no frame shows and the launch puts at zero: "fitted", the one that lands it where it
+# was seen along the wall (`Deanimator.fit_wall_spin`: the wall's friction turns it into velocity along the wall);
+# "none", the launch's. On val "fitted" lowers the step-1 error, every setting together, by 0.005 [0.000, 0.011] px
+# and the step-20 error by 0.12 [-0.02, 0.32] px, across zero, so the rule keeps "none" (experiments/choices.json,
+# "bounce_spin").
+BOUNCE_SPINS = ("fitted", "none")
+BOUNCE_SPIN = "none"
 
 
 def bounce_start(tau: float, launched: float, least: int = 1) -> int | None:
@@ -233,7 +241,8 @@ def check_choices() -> None:
                                  ("REPLAY_START", REPLAY_START, REPLAY_STARTS), ("WALL_SPIN", WALL_SPIN, WALL_SPINS),
                                  ("WALL_OR_COLLISION", WALL_OR_COLLISION, WALL_OR_COLLISIONS),
                                  ("EARLY_BOUNCE", EARLY_BOUNCE, EARLY_BOUNCES),
-                                 ("LAUNCH_VELOCITY", LAUNCH_VELOCITY, LAUNCH_VELOCITIES)):
+                                 ("LAUNCH_VELOCITY", LAUNCH_VELOCITY, LAUNCH_VELOCITIES),
+                                 ("BOUNCE_SPIN", BOUNCE_SPIN, BOUNCE_SPINS)):
         if value not in choices:
             raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
 
@@ -346,7 +355,8 @@ class Deanimator:
         where the buffer shows rolling already; and for a sphere whose buffer shows a collision in its last
         frame (the second difference beyond what friction makes, `Replay.collision`; the replayed centre within
         REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries
-        through it, with the labels' masses (a wall reverses the velocity, not the spin); for one whose collision
+        through it, with the labels' masses (a wall reverses the velocity, not the spin; BOUNCE_SPIN "fitted": with
+        the spin about the vertical before a wall that `fit_wall_spin` finds); for one whose collision
         came a frame earlier, the state that `fit_through` finds (or `fit_bounces`' where it lands nearer,
         WALL_OR_COLLISION); for one leaving a wall it hit before the buffer, the spin (and where it lands on the
         buffer, the velocity) that `fit_bounces` finds. The val numbers of each (`spin`, `bounce_frames`,
@@ -381,9 +391,12 @@ class Deanimator:
                 slides = ~seen_rolling & still_sliding(speed, last - 1.5 / self.fps, sliding, braking)
                 decel = np.where(slides, sliding, ROLLING * braking)
                 v = v * np.maximum(0.0, 1.0 - 0.5 * decel / self.fps / speed)[:, None]
-            states, _ = self.rollout(balls, cam.sphere_centre(before, radii), v,
-                                     launch_spin(v, radii, last - 1 / self.fps, sliding, braking), 1)
+            start, start_spins = cam.sphere_centre(before, radii), launch_spin(v, radii, last - 1 / self.fps,
+                                                                               sliding, braking)
+            states, _ = self.rollout(balls, start, v, start_spins, 1)
             carried = collided & (np.abs(cam.project(states[1, :, 0:3]) - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
+            if BOUNCE_SPIN == "fitted":
+                states = self.fit_wall_spin(states, balls, start, v, start_spins, centres[-1], carried)
             velocities = np.where(carried[:, None], states[1, :, 7:10], velocities)
             spins[carried] = states[1, carried, 10:13]
             earlier = collided & ~carried  # a collision between t+q-2 and t+q-1 (or one the replay missed)
@@ -405,6 +418,41 @@ class Deanimator:
             z, off = self.wall_spins(centres[-1], balls, velocities, ~collided & ~bounced, last, sliding, braking)
             spins[off, 2] = z[off]
         return velocities, spins
+
+    def fit_wall_spin(self, states, balls, positions, velocities, spins, seen: np.ndarray, which: np.ndarray,
+                      step: float = 10.0):
+        """The one-frame replay `states` (2, N, 13) from t+q-1 (from `positions`, `velocities`, `spins`), where
+        for the spheres `which` that it bounces off one wall the spin about the vertical before the bounce is the
+        one that lands them where they were seen along that wall at t+q (`seen` (N, 2) px): the wall's friction
+        turns that spin into velocity along it, the landing moves linearly with it (~0.05 px per rad/s here), so
+        one secant step of `step` rad/s finds it, within the rolling spin either way. A sphere keeps the replay
+        as it was where the fitted one lands no nearer (L1)."""
+        half = float(self.world["box_size"]) / 2
+        radii = np.array([b.radius for b in balls])
+        flipped = np.sign(states[1, :, 7:9]) != np.sign(velocities[:, :2])
+        near = half - np.abs(states[1, :, 0:2]) - radii[:, None] < np.abs(velocities[:, :2]) / self.fps + 0.01
+        idx = np.flatnonzero(which & ((flipped & near).sum(axis=1) == 1) & (flipped.sum(axis=1) == 1))
+        if not len(idx):
+            return states
+        along = np.argmin(flipped[idx], axis=1)  # the axis the wall does not reverse
+        rows = np.arange(len(idx))
+
+        def played(dz):
+            s = spins.copy()
+            s[idx, 2] += dz
+            return self.rollout(balls, positions, velocities, s, 1)[0]
+
+        base = self.camera.project(states[1, idx, 0:3])[rows, along]
+        slope = (self.camera.project(played(step)[1, idx, 0:3])[rows, along] - base) / step
+        moves = np.abs(slope) > 1e-3  # px per rad/s
+        dz = np.where(moves, (seen[idx, along] - base) / np.where(moves, slope, 1.0), 0.0)
+        cap = np.linalg.norm(velocities[idx, :2], axis=1) / radii[idx]
+        fitted = played(np.clip(dz, -cap, cap))
+        off = lambda st: np.abs(self.camera.project(st[1, idx, 0:3]) - seen[idx]).sum(axis=1)  # noqa: E731
+        out = states.copy()
+        nearer = idx[off(fitted) < off(states)]
+        out[:, nearer] = fitted[:, nearer]
+        return out
 
     def last_wall(self, at: np.ndarray, velocity: np.ndarray, radius: float):
         """Where a sphere at `at` (3,) m, of `radius`, moving at `velocity` (3,) m/s, left a wall, back along its

@@ -319,16 +319,22 @@ def test_spynet_in_the_boxes_the_cnn_reads_gives_the_cnns_inputs_of_whole_frames
     assert compared >= 6
 
 
-def sliding_sphere(params, v0, frames: int, x0=0.0, spin=None, friction=0):
-    """One sphere of the world's middle radius launched along +x from x0 with the world's rolling friction of
-    index `friction`: its states (frames + 1, 13), its ball."""
+def buffer_circles(cam: Camera, states: np.ndarray, t: int, q: int, r: float) -> np.ndarray:
+    """(q, 1, 3) the circles of one sphere of radius r (m) in buffer frames t+1 .. t+q of its states."""
+    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]
+    return np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+
+
+def sliding_sphere(params, v0, frames: int, x0=0.0, spin=None, friction=0, y0=0.0, vy=0.0):
+    """One sphere of the world's middle radius launched at (v0, vy) from (x0, y0) with the world's rolling friction
+    of index `friction`: its states (frames + 1, 13), its ball."""
     w = params["world"]
     ball = Ball(label=0, color=(0.5, 0.5, 0.5), radius=float(w["radii"][1]), mass=float(w["masses"][1]),
                 rolling_friction=float(w["rolling_frictions"][friction]), lateral_friction=float(w["lateral_friction"]),
                 spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))
     cam = Camera.from_params(params["camera"], w)
     with World(w, cam, [ball], 30, 0) as world:
-        world.reset([[x0, 0.0, ball.radius]], [[v0, 0.0, 0.0]], spin)
+        world.reset([[x0, y0, ball.radius]], [[v0, vy, 0.0]], spin)
         states = [world.state()[0]]
         for _ in range(frames):
             world.step_frame()
@@ -382,8 +388,7 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
     t = bounce - q + frames_before  # buffer frames t+1 .. t+q; the bounce after frame t+q-frames_before
     first = 40 if launch == "rolling" else t + 1  # frames since the launch at t+1
     truth = states[t + q]
-    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
-    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    circles = buffer_circles(cam, states, t, q, r)
     model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
     seen = truth[None, 7:10]
 
@@ -400,6 +405,30 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
     if frames_before == 3:
         monkeypatch.setattr("pipeline.deanimate.BOUNCE_FRAMES", 0)
         assert spin_error("ours") > size, truth[10:13]
+
+
+@pytest.mark.parametrize("wz", [-12.0, 0.0, 8.0])
+def test_ours_fits_the_spin_about_the_vertical_before_a_bounce_in_the_last_frame(tmp_path, monkeypatch, wz):
+    """A sphere rolling at an angle into a wall with a spin about the vertical (which an earlier bounce leaves and
+    no frame shows) bounces in the buffer's last frame: the wall's friction turns that spin into velocity along
+    the wall. With `BOUNCE_SPIN` fitted, ours' velocity along the wall at t+q is PyBullet's to 0.005 m/s and its
+    spin about the vertical to 0.05 rad/s; the launch's (none) is off by more than 0.1 m/s wherever wz is not 0."""
+    params = composed()
+    r = float(params["world"]["radii"][1])
+    states, ball, cam = sliding_sphere(params, 1.2, 12, x0=0.1, y0=-0.1, vy=0.6, spin=[[-0.6 / r, 1.2 / r, wz]])
+    q = 3
+    t = int(np.argmax(np.diff(states[:, 7]) < -0.5)) - q + 1  # the +x wall in the frame before t+q
+    truth = states[t + q]
+    circles = buffer_circles(cam, states, t, q, r)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    errors = {}
+    for choice in ("fitted", "none"):
+        monkeypatch.setattr("pipeline.deanimate.BOUNCE_SPIN", choice)
+        velocity, spins = Deanimator(model, meta, params, cam, 30, "farneback", "ours").motion(
+            circles, [ball], truth[None, 7:10].copy(), 40)
+        errors[choice] = abs(velocity[0, 1] - truth[8]), abs(spins[0, 2] - truth[12])
+    assert errors["fitted"][0] < 0.005 and errors["fitted"][1] < 0.05, errors
+    assert errors["none"][0] > 0.1 if wz else errors["none"] == errors["fitted"], errors
 
 
 @pytest.mark.parametrize("radius, x0", [(0, 0.21), (1, 0.24), (2, 0.22)])
@@ -428,8 +457,7 @@ def test_a_collision_the_replay_does_not_carry_is_also_fitted_as_a_bounce(tmp_pa
     q = 3
     t = int(np.argmax(np.diff(states[:, 7]) < -v0 / 2)) - q + 2  # the bounce between frames t+1 and t+2
     truth = states[t + q]
-    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
-    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    circles = buffer_circles(cam, states, t, q, r)
     model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
     size = np.abs(truth[10:12]).max()
 
@@ -471,8 +499,7 @@ def vertical_spin_read(tmp_path, params: dict, cam: Camera, ball: Ball, states: 
     """The sphere's true state at t+q, and a call giving ours' spin about the vertical there (`Deanimator.motion`
     on the true buffer circles and velocity, `first` frames after the launch) under the module constants then."""
     truth, r = states[t + q], ball.radius
-    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]  # (q, 1, 2)
-    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    circles = buffer_circles(cam, states, t, q, r)
     model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
 
     def read() -> float:
@@ -596,8 +623,7 @@ def test_the_replay_starts_from_the_velocity_at_the_frame_before(tmp_path, monke
     states, ball, cam = sliding_sphere(params, 3.0, 10)
     bounce = int(np.argmax(np.diff(states[:, 7]) < -1.5))
     q, t = 3, bounce - 2
-    px = cam.project(states[t + 1:t + q + 1, 0:3])[:, None]
-    circles = np.concatenate([px, np.full((q, 1, 1), float(cam.sphere_radius_px(r, r)))], axis=-1)
+    circles = buffer_circles(cam, states, t, q, r)
     model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
     error = {}
     for start in ("decelerated", "mean"):
