@@ -115,7 +115,7 @@ LAUNCH_AGREEMENT = 3 * ACCEL_SD
 # The spin about the vertical that a sphere carried through a wall bounce in the buffer's last frame (the one-frame
 # replay) has before it, which no frame shows and the launch puts at zero: "fitted", the one that lands it where it
 # was seen along the wall (`Deanimator.fit_wall_spin`: the wall's friction turns it into velocity along the wall);
-# "none", the launch's. On val "fitted" lowers the step-1 error, every setting together, by 0.005 [0.000, 0.011] px
+# "none", the launch's. On val "fitted" lowers the step-1 error, every setting together, by 0.004 [0.000, 0.011] px
 # and the step-20 error by 0.12 [-0.02, 0.32] px, across zero, so the rule keeps "none" (experiments/choices.json,
 # "bounce_spin").
 BOUNCE_SPINS = ("fitted", "none")
