@@ -566,7 +566,7 @@ def test_launch_speed_is_pybullets_through_the_change_to_rolling(friction):
     speeds = np.linalg.norm(cam.velocity_to_pixels(states[:, 0:3], states[:, 7:10], 30), axis=1)
     replay = Replay(cam, params["world"], 30, [float(c) for c in params["world"]["rolling_frictions"]])
     decel = replay.rolling_decelerations(np.array([float(cam.sphere_radius_px(ball.radius, ball.radius))]))
-    rolls = np.abs(states[:, 7] - ball.radius * states[:, 11]) < 1e-3  # the contact point at rest
+    rolls = contact_speed(states, np.full(len(states), ball.radius)) < 1e-3  # the contact point at rest
     quadratic = []  # its error where the sphere starts rolling between the centres
     for e in range(2, len(px)):
         c1, c2, c3 = px[e - 2], px[e - 1], px[e]
