@@ -495,7 +495,10 @@ def flow_table(params: dict, res, published: dict) -> list[str]:
             "stage computes its own from the test frames), against ground-truth flow (a sphere's pixels move with "
             "its projected centre; background 0), forward and backward pairs of the buffer windows. Farnebäck runs "
             f"on frames resized by {params['flow']['farneback']['scale']}, SpyNet by "
-            f"{params['flow']['spynet']['scale']} (the thesis: full size).", "",
+            f"{params['flow']['spynet']['scale']} (the thesis: full size). `ms per pair` is the flow stage's: a "
+            "worker's time per pair, reading the frames and scoring them included, with the workers side by side on this machine's "
+            "cores (SpyNet's on one torch thread each); the SpyNet rows of \"How choices were made\" time one pair "
+            f"alone on `cpu.threads` ({params['cpu']['threads']}) threads.", "",
             table(["setting", "flow", "val EPE in masks (px)", "val EPE over frame (px)", "ms per pair",
                    "npz kB per sim"], rows), "", *spynet_floor_note(params, res), ""]
 
