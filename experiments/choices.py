@@ -109,12 +109,14 @@ def spynet_runs(params: dict, settings, variants: dict) -> dict:
             row["epe"][setting] = {"mask": sums[0] / sums[1], "frame": sums[2] / sums[3]}
         frames = gray(load_simulation(sim_dirs(Path("data/sims") / settings[0] / SPLIT)[0], frame_ids=[1, 2],
                                       with_masks=False).frames)
+        took = []  # the median of 20 pairs: one pair's time, not a stall's on a shared machine
         with torch.inference_mode():
             spynet_flows(model, frames[:1], frames[1:], float(sp["scale"]))  # warm-up
-            began = time.perf_counter()
             for _ in range(20):
+                began = time.perf_counter()
                 spynet_flows(model, frames[:1], frames[1:], float(sp["scale"]))
-        row["ms_per_pair"] = 1e3 * (time.perf_counter() - began) / 20
+                took.append(time.perf_counter() - began)
+        row["ms_per_pair"] = 1e3 * float(np.median(took))
         out[name] = row
         print("spynet", name, row, flush=True)
     return out
