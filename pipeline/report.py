@@ -496,9 +496,10 @@ def flow_table(params: dict, res, published: dict) -> list[str]:
             "its projected centre; background 0), forward and backward pairs of the buffer windows. Farnebäck runs "
             f"on frames resized by {params['flow']['farneback']['scale']}, SpyNet by "
             f"{params['flow']['spynet']['scale']} (the thesis: full size). `ms per pair` is the flow stage's: a "
-            "worker's time per pair, reading the frames and scoring them included, with the workers side by side on this machine's "
-            "cores (SpyNet's on one torch thread each); the SpyNet rows of \"How choices were made\" give the median "
-            f"of 20 pairs, each alone on `cpu.threads` ({params['cpu']['threads']}) threads.", "",
+            "worker's time per pair, reading the frames and scoring them included, with the workers side by side "
+            "on this machine's cores (SpyNet's on one torch thread each); the SpyNet rows of \"How choices were "
+            f"made\" give the median of 20 pairs, each alone on `cpu.threads` ({params['cpu']['threads']}) threads.",
+            "",
             table(["setting", "flow", "val EPE in masks (px)", "val EPE over frame (px)", "ms per pair",
                    "npz kB per sim"], rows), "", *spynet_floor_note(params, res), ""]
 
