@@ -15,7 +15,7 @@ from pipeline.launch import launch_deceleration, launch_speed, launch_spin
 from pipeline.evaluation import (CONDITIONS, SLIP_SPEED, TRUE_SPINS, Score, StepErrors, conditions, contact_speed,
                                  score_window)
 from pipeline.generate import simulate
-from pipeline.motion import Replay, our_velocity
+from pipeline.motion import Replay, buffer_motion, our_velocity
 from pipeline.physics import Ball, World, rolling_spin
 from pipeline.scene import label_table
 from pipeline.spynet import SpyNet
@@ -569,12 +569,11 @@ def test_launch_speed_is_pybullets_through_the_change_to_rolling(friction):
     rolls = contact_speed(states, np.full(len(states), ball.radius)) < 1e-3  # the contact point at rest
     quadratic = []  # its error where the sphere starts rolling between the centres
     for e in range(2, len(px)):
-        c1, c2, c3 = px[e - 2], px[e - 1], px[e]
-        speed, slid, rolled = (x[0, friction] for x in launch_speed(np.array([np.linalg.norm(c3 - c1) / 2]),
-                                                                      float(e), replay.sliding, decel))
+        m = buffer_motion(px[e - 2:e + 1, None])
+        speed, slid, rolled = (x[0, friction] for x in launch_speed(m.speed, float(e), replay.sliding, decel))
         assert abs(speed - speeds[e]) < 0.1 and slid == (not rolls[e - 2]) and rolled == rolls[e]
-        if slid and rolled:
-            quadratic.append(abs(np.linalg.norm((c3 - c1) / 2 + (c3 - 2 * c2 + c1)) - speeds[e]))
+        if slid and rolled:  # the quadratic's slope at the last centre: the central difference plus the second
+            quadratic.append(abs(np.linalg.norm(m.central[0] + m.second[0]) - speeds[e]))
             assert abs(speed - speeds[e]) < quadratic[-1]
     assert max(quadratic) > 0.3
 
