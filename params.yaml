@@ -147,6 +147,7 @@ evaluate:
   velocity: buffer
   labels: evidence
   spin: launch
+  launch: known
   fit: buffer
   calibrate: true
   decision: map

@@ -103,6 +103,8 @@ evaluate:
   labels: evidence      # the CNN weighed by how each label explains motion, size and colour; cnn: the CNN's own
   spin: launch          # ours' spin at t+q: slid since the clip's first frame, launched without spin (as generate's
                         # initial_spin: zero), carried through a collision in the buffer; rolling: the thesis's
+  launch: known         # the window's frames since the launch without spin, read by the spin and the labels' evidence;
+                        # unknown: not (the thesis's; footage whose launch nobody saw: vda predict without --launch)
   fit: buffer           # radius, colour and a rolling sphere's centre at t+q from every buffer frame; last: t+q's alone
   calibrate: true       # ours: divide out what the renderer does to a sphere's radius and colour (pipeline/deanimate.py;
                         # on val: reconstruction MSE 0.0013-0.0014 -> 0.0003-0.0004, experiments/choices.json)

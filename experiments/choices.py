@@ -40,10 +40,12 @@ OURS = ("ours",)  # the estimators a sweep scores: it reads ours alone (the abla
 PAIRED = ("label_accuracy", "position.1", "position.20")
 
 
-def paired(terms: dict[str, list], chosen: str, params: dict, name: str) -> dict:
+def paired(terms: dict[str, list], chosen: str, params: dict, name: str, same_run: tuple = ()) -> dict:
     """Each value's difference from the configured one (`chosen`) on the val simulations of every setting together
     ({value: their Score.terms()}, the same simulations in the same order): {value: {statistic: the value minus
-    the configured one, the 95% interval of the paired bootstrap over simulations, its verdict}} (PAIRED)."""
+    the configured one, the 95% interval of the paired bootstrap over simulations, its verdict}} (PAIRED). Over
+    each run's own matched spheres, but for the values of `same_run` (scored in the configured one's run): over
+    the spheres both matched (pipeline.evaluation.COMMON)."""
     from pipeline.evaluation import bootstrap
     from stages.evaluate import seed_for
 
@@ -51,7 +53,8 @@ def paired(terms: dict[str, list], chosen: str, params: dict, name: str) -> dict
         return {}
     out, draws = {}, int(params["evaluate"]["bootstrap"])
     for value in (v for v in terms if v != chosen):
-        got = bootstrap({value: terms[value], chosen: terms[chosen]}, draws, seed_for(params, "choices", name, value))
+        got = bootstrap({value: terms[value], chosen: terms[chosen]}, draws, seed_for(params, "choices", name, value),
+                        common=value in same_run)
         out[value] = {stat: got[stat][f"{value}_minus_{chosen}"] for stat in PAIRED}
     return out
 
@@ -328,7 +331,7 @@ def ablation(params: dict, settings) -> dict:
             if part == "ours":
                 out[setting]["thesis"] = row(scores["thesis"].metrics(mm))
                 pooled.setdefault("thesis", []).extend(terms["thesis"])
-    return {"settings": out, "parts": list(PARTS), "paired": paired(pooled, "ours", params, "ablation")}
+    return {"settings": out, "parts": list(PARTS), "paired": paired(pooled, "ours", params, "ablation", ("thesis",))}
 
 
 def module_constant(params: dict, settings, module: str, name: str, values, row) -> dict:

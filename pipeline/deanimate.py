@@ -48,6 +48,7 @@ PARTS = {"detector": ("ours", "thesis"),   # our detector and tracking, or Simpl
          "velocity": ("buffer", "flow"),   # pipeline.motion.our_velocity, or the backward flow at the centre
          "labels": ("evidence", "cnn"),    # the CNN weighed by pipeline.evidence, or the CNN's own label
          "spin": ("launch", "rolling"),    # Deanimator.motion, or the rolling spin
+         "launch": ("known", "unknown"),   # `predict`'s `first` (the frames since the launch without spin) read, or not
          "fit": ("buffer", "last"),        # radius, colour and a rolling centre from every buffer frame, or t+q's
          "calibrate": (True, False),       # renderer_calibration divided out, or the radius and colour as seen
          "decision": ("expected", "map")}  # the rollout of least expected error under the labels' posterior
@@ -767,6 +768,7 @@ class Deanimator:
         """Labels, intrinsics, the state and its rollout from a window's proposals and the CNN's probabilities
         (predict's last part; `began`: when the CNN started, `start`: when the prediction did)."""
         circles, colours, velocity_px, timings = seen["circles"], seen["colours"], seen["velocity_px"], seen["timings"]
+        first = first if self.parts["launch"] == "known" else None
         if self.calibration is not None:
             ratio, shading = self.calibration
             circles = np.concatenate([circles[..., :2], circles[..., 2:] / ratio], axis=-1)

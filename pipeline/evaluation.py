@@ -42,6 +42,12 @@ BOUND_REFERENCE, BOUND_STEP = "gt_linear_rolling_spin", REPORT_STEPS[-1]
 # The ratios of the first estimator's statistic to each other one's that the bootstrap also gives (the target: at
 # most half the thesis's estimator's step-20 error).
 RATIOS = (f"position.{REPORT_STEPS[-1]}",)
+# The Score.terms entries whose differences between estimators (and ratios) the bootstrap takes over the spheres that
+# every estimator matched (`Score.common`), not each one's own: an estimator that misses spheres (the thesis's
+# detector: 68-85% of its misses meet nothing in the horizon, the easy ones) would otherwise be scored on harder ones.
+COMMON = {**{f"{what}_{kind}.{k}": f"{what}_{kind}_common.{k}" for what in ("position", "velocity")
+             for kind in ("error", "window") for k in REPORT_STEPS},
+          "label_accuracy": "label_accuracy_common", "label_accuracy_cnn": "label_accuracy_cnn_common"}
 HIGHER_BETTER = ("detection.accuracy", "detection.recall", "detection.precision", "detection.f1",
                  "detection.miou", "label_accuracy", "label_accuracy_cnn")
 
@@ -147,6 +153,8 @@ class Score:
         self.tally, self.errors = DetectionTally(), StepErrors(future)
         self.refs = {name: StepErrors(future) for name in REFERENCES}
         self.label_hits, self.cnn_hits, self.recon = [], [], []
+        # the same, over the spheres that every estimator scored beside it matched (COMMON)
+        self.common, self.common_label_hits, self.common_cnn_hits = StepErrors(future), [], []
         # per matched sphere at t+q: |omega_xy error|, |omega_z error| (rad/s); slipping or rolling right
         self.spin_errors, self.vertical_errors, self.slip_hits = [], [], []
 
@@ -156,6 +164,9 @@ class Score:
         self.tally.fn += other.tally.fn
         self.tally.ious += other.tally.ious
         self.errors.merge(other.errors)
+        self.common.merge(other.common)
+        self.common_label_hits += other.common_label_hits
+        self.common_cnn_hits += other.common_cnn_hits
         for name, ref in self.refs.items():
             ref.merge(other.refs[name])
         self.label_hits += other.label_hits
@@ -171,13 +182,16 @@ class Score:
         out = {"detection": [t.tp, t.fp, t.fn, float(np.sum(t.ious))],
                "label_accuracy": [float(np.sum(self.label_hits)), len(self.label_hits)],
                "label_accuracy_cnn": [float(np.sum(self.cnn_hits)), len(self.cnn_hits)],
-               "recon_mse": [float(np.sum(self.recon)), len(self.recon)]}
+               "recon_mse": [float(np.sum(self.recon)), len(self.recon)],
+               "label_accuracy_common": [float(np.sum(self.common_label_hits)), len(self.common_label_hits)],
+               "label_accuracy_cnn_common": [float(np.sum(self.common_cnn_hits)), len(self.common_cnn_hits)]}
+        for suffix, e in (("", self.errors), ("_common", self.common)):
+            for what, lists in (("position_error", e.pos), ("velocity_error", e.vel),
+                                ("position_window", e.window_pos), ("velocity_window", e.window_vel)):
+                for k in REPORT_STEPS:
+                    x = np.asarray(lists[k], dtype=float)
+                    out[f"{what}{suffix}.{k}"] = [float(x.sum()), float((x * x).sum()), x.size]
         e = self.errors
-        for what, lists in (("position_error", e.pos), ("velocity_error", e.vel),
-                            ("position_window", e.window_pos), ("velocity_window", e.window_vel)):
-            for k in REPORT_STEPS:
-                x = np.asarray(lists[k], dtype=float)
-                out[f"{what}.{k}"] = [float(x.sum()), float((x * x).sum()), x.size]
         ours, ref = (np.asarray(lists[BOUND_STEP], dtype=float) for lists in (e.pos, self.refs[BOUND_REFERENCE].pos))
         out[f"position_and_{BOUND_REFERENCE}.{BOUND_STEP}"] = [float(ours.sum()), ours.size, float(ref.sum()), ref.size]
         return out
@@ -269,23 +283,33 @@ def _difference(value: float, draws: np.ndarray, level: float, higher_better: bo
     return {"value": value, "ci": ci, "verdict": verdict}
 
 
-def bootstrap(terms: dict[str, list[dict]], draws: int, seed: int, level: float = 0.95) -> dict:
+def bootstrap(terms: dict[str, list[dict]], draws: int, seed: int, level: float = 0.95, common: bool = True) -> dict:
     """Paired bootstrap over simulations: terms {estimator: [Score.terms() of each simulation]} (the same
     simulations in the same order for every estimator). For every statistic: each estimator's value and
     its `level` interval, and for the first estimator against each other one the difference with its
     interval and a verdict (`<first>_minus_<other>`): `better` or `worse` (for an SD `smaller` or `larger`)
     only where the interval excludes zero, else `no difference measured`; for the RATIOS also their ratio with its
-    interval (`<first>_over_<other>`)."""
+    interval (`<first>_over_<other>`). A statistic of the COMMON terms takes its differences and ratios over the
+    spheres every estimator matched, and gives each estimator's value there and their number (`common`); common
+    False: over each one's own matched spheres (to pair terms of separate runs, whose common spheres differ)."""
     names = list(terms)
     weights = _weights(len(terms[names[0]]), draws, seed)  # (B, S)
     sums = {name: {key: np.array([t[key] for t in terms[name]], dtype=float) for key in terms[name][0]}
             for name in names}  # (S, K) per Score.terms entry
     resampled = {name: {key: weights @ per_sim for key, per_sim in sums[name].items()} for name in names}
+
+    def value_and_draws(key, fn):
+        return ({name: float(fn(sums[name][key].sum(0))) for name in names},
+                {name: fn(resampled[name][key]) for name in names})
+
     out = {}
     for stat, (key, fn) in STATISTICS.items():
-        values = {name: float(fn(sums[name][key].sum(0))) for name in names}
-        draws_of = {name: fn(resampled[name][key]) for name in names}
+        values, draws_of = value_and_draws(key, fn)
         row = {name: {"value": values[name], "ci": _interval(draws_of[name], level)} for name in names}
+        if common and key in COMMON:
+            values, draws_of = value_and_draws(COMMON[key], fn)
+            row["common"] = {**{name: {"value": values[name], "ci": _interval(draws_of[name], level)} for name in names},
+                             "spheres": int(sums[names[0]]["label_accuracy_common"].sum(0)[-1])}
         for other in names[1:]:
             diff = _difference(values[names[0]] - values[other], draws_of[names[0]] - draws_of[other], level,
                                stat in HIGHER_BETTER)
@@ -333,13 +357,14 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
     first = next(iter(deanimators.values()))
     shared = {ref: first.rollout(sim.balls, *start[:3], future, orientations=start[3])[0]  # estimator-free
               for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
+    matches = {}  # estimator: (its prediction, true sphere indices g matched, its spheres k matched to them)
     for name, deanimator in deanimators.items():
         score = scores[name]
         pred = deanimator.predict(buffer, future, first=t + 1)
         pairs = score.tally.add(np.column_stack([pos_px[:, last], radii_px[:, last]]), pred.circles[-1])
+        g, k = (np.array([p[i] for p in pairs], dtype=int) for i in (0, 1))
+        matches[name] = pred, g, k
         if pairs:
-            g = np.array([p[0] for p in pairs])
-            k = np.array([p[1] for p in pairs])
             matched = {name: v[g] for name, v in tags.items()}
             score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px], matched)
             true_labels = np.array([sim.balls[i].label for i in g])
@@ -373,6 +398,17 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
                   first.rollout(relabelled, *exact[:3], future, orientations=exact[3])[0]}
         for ref, states in rolled.items():
             score.refs[ref].add(cam, fps, states, pos_px[:, future_px], vel_px[:, future_px], tags)
+    common = np.arange(len(sim.balls))
+    for _, g, _ in matches.values():
+        common = np.intersect1d(common, g)
+    for name, (pred, g, k) in matches.items():  # each estimator again, on the true spheres every one matched
+        keep = np.isin(g, common)
+        g, k = g[keep], k[keep]
+        scores[name].common.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px],
+                                {c: v[g] for c, v in tags.items()})
+        true_labels = np.array([sim.balls[i].label for i in g], dtype=int)
+        scores[name].common_label_hits += (pred.labels[k] == true_labels).tolist()
+        scores[name].common_cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
 
 
 def timed_predictions(deanimators: dict, buffers: list[tuple[list[np.ndarray], int]], future: int) -> dict[str, list]:

@@ -161,8 +161,9 @@ def time_label_table(params: dict, res, published: dict) -> list[str]:
 def time_breakdown_table(params: dict, res, published: dict) -> list[str]:
     rows = per_cell(params, res.eval, lambda s, flow, m: [s, flow, *(f"{1e3 * m['inference_s']['breakdown'][k]:.1f}"
                                                                    for k in ("flow", "detection", "cnn", "physics"))])
-    return ["Breakdown of our time per prediction (ms):", "",
-            table(["setting", "flow", "flow", "detection", "CNN", "physics"], rows), ""]
+    return ["Breakdown of our time per prediction (ms): the flows ready (from the start, our detection inside it: it "
+            "runs first), the CNN with the labels, the physics; the first, third and fourth add up to the total.", "",
+            table(["setting", "flow", "flows ready", "of it detection", "CNN and labels", "physics"], rows), ""]
 
 
 def error_table(params: dict, res, published: dict) -> list[str]:
@@ -352,7 +353,9 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
                 f"({', '.join(stale)}): the table holds another state of the method, and `python -m experiments.choices "
                 "--only ablation` measures it again. ")
     paired_table = ["Each switched part (and the thesis's estimator) minus ours as configured, on every setting's val "
-                    "simulations together, with the 95% interval of the paired bootstrap over simulations; "
+                    "simulations together, with the 95% interval of the paired bootstrap over simulations (each "
+                    "switched run over its own matched spheres: `detector: thesis` misses some; the thesis's estimator, "
+                    "scored in the configured run, over the spheres both matched); "
                     "**better** or **worse** where it excludes zero, ≈ where no difference was measured (the rule of "
                     "\"How choices were made\" " + ("keeps every part as configured" if picked is None else
                                                    f"switches to {labels[picked]}") + "):", "",
@@ -728,14 +731,19 @@ def difference_table(params: dict, res, published: dict) -> list[str]:
         if res.compare(s, flow, kind):
             diffs = [(stat(res, s, flow, kind, name=key, estimator="ours_minus_thesis"), digits)
                      for _, key, digits in COMPARED]
-            rows.append([s, flow, kind, *(marked(d, digits) if d else "—"
-                                          for d, digits in diffs)])
+            common = stat(res, s, flow, kind, name="position.1", estimator="common")
+            ours = res.eval(s, flow, kind)
+            rows.append([s, flow, kind, f"{common['spheres']} of {ours['matched_spheres']}" if common and ours else "—",
+                         *(marked(d, digits) if d else "—" for d, digits in diffs)])
     return ["## Ours against the thesis's estimator", "",
             "Ours minus the thesis's estimator on the same test windows with the same CNN, with the 95% interval of "
             "the paired bootstrap over simulations (time: over the timed windows); **better** or **worse** where the "
             "interval excludes zero, ≈ where no difference was measured. Higher is better for label accuracy, F1 and "
-            "mIoU; lower for the rest.", "",
-            table(["setting", "flow", "input", *(name for name, _, _ in COMPARED)], rows), ""]
+            "mIoU; lower for the rest. The label accuracy and the errors are taken over the spheres both estimators "
+            "matched (`spheres`: of those ours matched), so that the thesis's detector, whose misses are mostly spheres "
+            "that meet nothing in the horizon, is not scored on harder ones than ours; the tables above give each "
+            "estimator over its own.", "",
+            table(["setting", "flow", "input", "spheres", *(name for name, _, _ in COMPARED)], rows), ""]
 
 
 def validation_table(params: dict, res, published: dict) -> list[str]:
@@ -888,10 +896,13 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
                 continue
             cell, p20 = f"{s}/{flow}", m["position_error"][k20]
             by1 = m.get("step1_error_by") or {}
-            if t:
-                half = HALF_OF_THESIS * t["position_error"][k20]["mean"]
-                row(f"pos {k20} / thesis's estimator's", cell, p20["mean"] / t["position_error"][k20]["mean"],
-                    HALF_OF_THESIS, False, 2, refs(m, k20), sources_left(m, "position_error", k20, "mean", half),
+            ratio = stat(res, s, flow, name=f"position.{k20}", estimator="ours_over_thesis")
+            if t and ratio:  # over the spheres both matched (pipeline.evaluation.COMMON)
+                common = stat(res, s, flow, name=f"position.{k20}", estimator="common")
+                # the bound on ours' own mean that the ratio's bound comes to (its references are over ours' spheres)
+                half = HALF_OF_THESIS * common["thesis"]["value"] * p20["mean"] / common["ours"]["value"]
+                row(f"pos {k20} / thesis's estimator's", cell, ratio["value"], HALF_OF_THESIS, False, 2, refs(m, k20),
+                    sources_left(m, "position_error", k20, "mean", half),
                     minus(s, flow, f"position.{k20}", HALF_OF_THESIS, "ours_over_thesis"))
             ref = m["reference"][BOUND_REFERENCE]["position_error"][k20]
             if ref:
@@ -931,7 +942,9 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             "interval beyond it. ≈ marks a cell whose interval holds the bound, where this run cannot tell met from "
             "missed. The interval is the bootstrap over test simulations of compare.json (the time's: over the timed "
             "windows), paired where the bound is measured on the same windows (the stretch's reference rollout; the "
-            "thesis's estimator's error, whose ratio it bounds). "
+            "thesis's estimator's error, whose ratio it bounds: ours over its on the spheres both matched, "
+            "\"Ours against the thesis's estimator\"; for a missed ratio, \"what is left\" holds our own mean to "
+            "the bound that ratio comes to). "
             "The position rows give, at the same step, the reference rollouts of \"Where the error at step 20 comes "
             "from\": the true linear state with the rolling spin (what the rolling assumption alone costs), the "
             "true state with our labels (what our labels cost there), our state with the true horizontal spin and "
@@ -956,8 +969,8 @@ def notes_section(params: dict, res, published: dict) -> list[str]:
              "published numbers carry their own sampling error, not given).", ""]
             + ([f"- {w}" for w in worse] or ["- nothing in these tables."])
             + ["", "## Where our estimator trails the thesis's estimator in this run", "",
-               "Same windows, same CNN, every evaluated cell; only differences whose paired 95% interval excludes "
-               "zero.", ""]
+               "Same windows, the spheres both matched (errors and labels), same CNN, every evaluated cell; only "
+               "differences whose paired 95% interval excludes zero.", ""]
             + ([f"- {w}" for w in behind] or ["- nowhere: in no cell and no column is ours measurably worse."])
             + ["", "Where no difference was measured (the interval includes zero):", ""]
             + ([f"- {w}" for w in even] or ["- nowhere."]) + [""])
@@ -1012,7 +1025,7 @@ def against_published(row: dict | None, published: float, higher_better: bool, w
 
 def worse_than_thesis(params: dict, res, thesis: dict) -> list[str]:
     """Every published number that ours does worse than: detection (5.1), reconstruction (5.2), label accuracy
-    (5.3, 5.6), position and velocity errors (5.4) and their SDs (5.5)."""
+    and time per prediction (5.3, 5.6), position and velocity errors (5.4) and their SDs (5.5)."""
     notes, f0 = [], params["grid"]["flows"][0]
     for s in params["grid"]["settings"]:
         for k, pub in thesis["detection"].get(s, {}).items():
@@ -1023,6 +1036,9 @@ def worse_than_thesis(params: dict, res, thesis: dict) -> list[str]:
             lab = thesis["time_label"].get(s, {}).get(flow, {}).get("label_accuracy")
             notes += against_published(stat(res, s, flow, name="label_accuracy"), lab, True,
                                        f"{s}/{flow}: label accuracy", 4)
+            notes += against_published(stat(res, s, flow, name="inference_s"),
+                                       thesis["time_label"].get(s, {}).get(flow, {}).get("time"), False,
+                                       f"{s}/{flow}: time per prediction (s; the thesis's on a GPU)", 4)
             pub = thesis["errors"].get(s, {}).get(flow)
             for i, k in enumerate(STEPS if pub else ()):
                 for what in ("position", "velocity"):
@@ -1035,6 +1051,8 @@ def worse_than_thesis(params: dict, res, thesis: dict) -> list[str]:
         if kind != MAIN_INPUT:
             notes += against_published(stat(res, "friction", flow, kind, name="label_accuracy"),
                                        pub["label_accuracy"], True, f"friction/{flow}/{kind}: label accuracy", 4)
+            notes += against_published(stat(res, "friction", flow, kind, name="inference_s"), pub["time"], False,
+                                       f"friction/{flow}/{kind}: time per prediction (s; the thesis's on a GPU)", 4)
     return notes
 
 

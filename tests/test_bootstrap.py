@@ -25,8 +25,21 @@ def simulated_scores(rng, shift=0.0, sims=30):
             score.errors.vel[w] = (base / 10).tolist()
             score.errors.window_pos[w] = [float(np.mean(base + shift))]  # the simulation's spheres: one window
             score.errors.window_vel[w] = [float(np.mean(base / 10))]
+        common(score)
         scores.append(score)
     return scores
+
+
+def common(score, keep=None):
+    """The Score's spheres (`keep`: those indices of each step's list; None: all) as those every estimator matched."""
+    e, c = score.errors, score.common
+    for mine, theirs in ((e.pos, c.pos), (e.vel, c.vel)):
+        for w in range(1, len(mine)):
+            theirs[w] = [x for i, x in enumerate(mine[w]) if keep is None or i in keep]
+    for w in range(1, len(e.pos)):
+        c.window_pos[w], c.window_vel[w] = [float(np.mean(c.pos[w]))], [float(np.mean(c.vel[w]))]
+    score.common_label_hits = [x for i, x in enumerate(score.label_hits) if keep is None or i in keep]
+    score.common_cnn_hits = [x for i, x in enumerate(score.cnn_hits) if keep is None or i in keep]
 
 
 def merged(scores):
@@ -92,6 +105,41 @@ def test_the_targets_bound_and_ratio_are_bootstrapped_on_the_same_simulations():
     assert np.isclose(ratio["value"], ours["position_error"]["20"]["mean"] / thesis["position_error"]["20"]["mean"])
     assert 1.0 < ratio["ci"][0] < ratio["value"] < ratio["ci"][1]
     assert "ours_over_thesis" not in out["position.1"]
+
+
+def test_the_difference_and_the_ratio_are_over_the_spheres_both_matched():
+    """An estimator that misses a simulation's easiest sphere is scored on the harder ones: its own mean is above
+    ours however good it is. The differences and the ratio take both over the spheres both matched (`common`), each
+    estimator's own value stays over its own spheres; the pairing over separate runs (common False) takes the own."""
+    rng = np.random.default_rng(8)
+    ours, thesis = simulated_scores(rng), []
+    for score in ours:
+        other = Score(20)
+        easiest = int(np.argmin(score.errors.pos[20]))
+        keep = [i for i in range(len(score.errors.pos[20])) if i != easiest]
+        for mine, theirs in ((score.errors.pos, other.errors.pos), (score.errors.vel, other.errors.vel)):
+            for w in range(1, 21):
+                theirs[w] = [mine[w][i] for i in keep]  # the same error on every sphere it matched
+        for w in range(1, 21):
+            other.errors.window_pos[w], other.errors.window_vel[w] = ([float(np.mean(other.errors.pos[w]))],
+                                                                      [float(np.mean(other.errors.vel[w]))])
+        other.label_hits = [score.label_hits[i] for i in keep]
+        other.cnn_hits = [score.cnn_hits[i] for i in keep]
+        common(other)
+        common(score, keep)
+        thesis.append(other)
+    terms = {"ours": [s.terms() for s in ours], "thesis": [s.terms() for s in thesis]}
+    out = bootstrap(terms, 300, 9)
+    own = bootstrap(terms, 300, 9, common=False)
+    for stat in ("position.20", "velocity.5", "position_window_sd.20", "label_accuracy"):
+        row = out[stat]
+        assert row["ours_minus_thesis"]["value"] == 0 and row["ours_minus_thesis"]["ci"] == [0, 0]
+        assert row["ours"]["value"] == own[stat]["ours"]["value"] != row["common"]["ours"]["value"]
+        assert row["common"]["ours"]["value"] == row["common"]["thesis"]["value"]
+        assert row["common"]["spheres"] == sum(len(s.common_label_hits) for s in ours)
+    assert out["position.20"]["ours_over_thesis"]["value"] == 1.0
+    assert own["position.20"]["ours_minus_thesis"]["value"] < 0 and "common" not in own["position.20"]
+    assert "common" not in out["recon_mse"] and "common" not in out["detection.f1"]
 
 
 def test_the_bootstrap_is_seeded():

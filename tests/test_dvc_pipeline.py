@@ -178,7 +178,8 @@ def test_evaluate_scores_the_same_on_one_worker(repo, tmp_path):
 
 def test_ours_scores_the_same_without_the_thesis_beside_it(repo, monkeypatch, environ_kept):
     """experiments.choices scores ours alone where it reads ours alone: every sum and metric as beside the
-    thesis's estimator."""
+    thesis's estimator, but the sums over the spheres both matched (alone: its own)."""
+    from pipeline.evaluation import COMMON
     from stages.evaluate import evaluate_split
 
     monkeypatch.chdir(repo)
@@ -186,7 +187,11 @@ def test_ours_scores_the_same_without_the_thesis_beside_it(repo, monkeypatch, en
     both, _, mm, both_terms = evaluate_split(params, "friction", "farneback", "buffer_flow", "val", progress=False)
     alone, _, _, alone_terms = evaluate_split(params, "friction", "farneback", "buffer_flow", "val", progress=False,
                                               estimators=("ours",))
-    assert set(alone) == set(alone_terms) == {"ours"} and alone_terms["ours"] == both_terms["ours"]
+    assert set(alone) == set(alone_terms) == {"ours"}
+    for a, b in zip(alone_terms["ours"], both_terms["ours"], strict=True):
+        assert {k: v for k, v in a.items() if k not in COMMON.values()} == {k: v for k, v in b.items()
+                                                                          if k not in COMMON.values()}
+        assert all(a[k] == a[own] for own, k in COMMON.items())
     assert json.dumps(alone["ours"].metrics(mm), sort_keys=True) == json.dumps(both["ours"].metrics(mm), sort_keys=True)
 
 

@@ -693,3 +693,50 @@ def test_the_true_spin_references_replace_only_the_estimators_spin(sims, tmp_pat
                                                    s.refs["estimate_true_horizontal_spin"]))
     assert set(TRUE_SPINS) <= set(s.refs) and len(s.refs["estimate_true_spin"].pos[5]) == len(s.errors.pos[5]) == 9
     assert spun < 0.6 * own and flat < 0.6 * own, (own, spun, flat)
+
+
+def test_the_estimators_are_compared_on_the_true_spheres_both_matched(sims, tmp_path):
+    """`Score.common` holds each estimator's errors and label hits on the true spheres that every estimator matched:
+    where the thesis's misses one (forced here: its first match dropped), ours' common errors are its own without
+    that sphere's, and the thesis's are its own."""
+    params, runs = sims
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    write_simulation(tmp_path / "sim", *runs[1])
+    sim = load_simulation(tmp_path / "sim")
+    dean = {e: Deanimator(model, meta, params, sim.camera, sim.fps, "farneback", e) for e in ("ours", "thesis")}
+    scores, seen = {e: Score(20) for e in dean}, {}
+    for name, score in scores.items():
+        def add(truth, circles, tally=score.tally, name=name):
+            pairs = type(tally).add(tally, truth, circles)
+            seen[name] = pairs[1:] if name == "thesis" else pairs
+            return seen[name]
+        score.tally.add = add
+    score_window(scores, dean, sim, dict(enumerate(sim.frames)), 20, 3, 20)
+    missed = {p[0] for p in seen["ours"]} - {p[0] for p in seen["thesis"]}
+    assert len(missed) == 1 and len(seen["ours"]) == 3
+    ours, thesis = scores["ours"], scores["thesis"]
+    kept = [i for i, p in enumerate(seen["ours"]) if p[0] not in missed]
+    for w in (1, 20):
+        assert ours.common.pos[w] == [ours.errors.pos[w][i] for i in kept]
+        assert ours.common.vel[w] == [ours.errors.vel[w][i] for i in kept]
+        assert thesis.common.pos[w] == thesis.errors.pos[w] and thesis.common.vel[w] == thesis.errors.vel[w]
+    assert ours.common_label_hits == [ours.label_hits[i] for i in kept] and len(thesis.common_label_hits) == 2
+    assert ours.common_cnn_hits == [ours.cnn_hits[i] for i in kept]
+    assert ours.common.tags["collision_horizon"] == [ours.errors.tags["collision_horizon"][i] for i in kept]
+    assert len(ours.errors.window_pos[20]) == len(ours.common.window_pos[20]) == 1
+
+
+def test_with_the_launch_unknown_ours_reads_no_frame_index(sims, tmp_path):
+    """`evaluate.launch: unknown`: ours predicts from the buffer alone, as where `first` is not given; known, it reads
+    the frames since the launch without spin: in the window right after it the spheres still slide, and its spin at
+    t+q is not the rolling one."""
+    params, runs = sims
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    write_simulation(tmp_path / "sim", *runs[1])
+    sim = load_simulation(tmp_path / "sim")
+    unknown = {**params, "evaluate": {**params["evaluate"], "launch": "unknown"}}
+    buffer = sim.frames[1:4]
+    known, blind = (Deanimator(model, meta, p, sim.camera, sim.fps, "farneback", "ours") for p in (params, unknown))
+    told, untold, none = known.predict(buffer, 20, first=1), blind.predict(buffer, 20, first=1), known.predict(buffer, 20)
+    assert np.array_equal(untold.states, none.states) and np.array_equal(untold.labels, none.labels)
+    assert not np.allclose(told.states[0, :, 10:12], untold.states[0, :, 10:12])
