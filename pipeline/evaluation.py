@@ -357,6 +357,7 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
     first = next(iter(deanimators.values()))
     shared = {ref: first.rollout(sim.balls, *start[:3], future, orientations=start[3])[0]  # estimator-free
               for ref, start in (("gt_state", exact), ("gt_linear_rolling_spin", linear))}
+    true_labels = np.array([b.label for b in sim.balls], dtype=int)
     matches = {}  # estimator: (its prediction, true sphere indices g matched, its spheres k matched to them)
     for name, deanimator in deanimators.items():
         score = scores[name]
@@ -367,9 +368,8 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
         if pairs:
             matched = {name: v[g] for name, v in tags.items()}
             score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px], matched)
-            true_labels = np.array([sim.balls[i].label for i in g])
-            score.label_hits += (pred.labels[k] == true_labels).tolist()
-            score.cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
+            score.label_hits += (pred.labels[k] == true_labels[g]).tolist()
+            score.cnn_hits += (pred.cnn_labels[k] == true_labels[g]).tolist()
             spin, spin_true = pred.states[0, k, 10:12], true[g, 10:12]
             score.spin_errors += np.linalg.norm(spin - spin_true, axis=1).tolist()
             score.vertical_errors += np.abs(pred.states[0, k, 12] - true[g, 12]).tolist()
@@ -406,9 +406,8 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
         g, k = g[keep], k[keep]
         scores[name].common.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px],
                                 {c: v[g] for c, v in tags.items()})
-        true_labels = np.array([sim.balls[i].label for i in g], dtype=int)
-        scores[name].common_label_hits += (pred.labels[k] == true_labels).tolist()
-        scores[name].common_cnn_hits += (pred.cnn_labels[k] == true_labels).tolist()
+        scores[name].common_label_hits += (pred.labels[k] == true_labels[g]).tolist()
+        scores[name].common_cnn_hits += (pred.cnn_labels[k] == true_labels[g]).tolist()
 
 
 def timed_predictions(deanimators: dict, buffers: list[tuple[list[np.ndarray], int]], future: int) -> dict[str, list]:
