@@ -40,22 +40,24 @@ OURS = ("ours",)  # the estimators a sweep scores: it reads ours alone (the abla
 PAIRED = ("label_accuracy", "position.1", "position.20")
 
 
-def paired(terms: dict[str, list], chosen: str, params: dict, name: str, same_run: tuple = ()) -> dict:
+def paired(terms: dict[str, list], chosen: str, params: dict, name: str, same_run: dict | None = None) -> dict:
     """Each value's difference from the configured one (`chosen`) on the val simulations of every setting together
     ({value: their Score.terms()}, the same simulations in the same order): {value: {statistic: the value minus
     the configured one, the 95% interval of the paired bootstrap over simulations, its verdict}} (PAIRED). Over
-    each run's own matched spheres, but for the values of `same_run` (scored in the configured one's run): over
-    the spheres both matched (pipeline.evaluation.COMMON)."""
+    each run's own matched spheres, but for the values of `same_run` ({value: the configured one's terms scored
+    in that value's run}): over the true spheres both matched (pipeline.evaluation.COMMON), their number beside."""
     from pipeline.evaluation import bootstrap
     from stages.evaluate import seed_for
 
     if chosen not in terms:  # a sweep that leaves the configured value out pairs nothing
         return {}
-    out, draws = {}, int(params["evaluate"]["bootstrap"])
+    out, draws, same_run = {}, int(params["evaluate"]["bootstrap"]), same_run or {}
     for value in (v for v in terms if v != chosen):
-        got = bootstrap({value: terms[value], chosen: terms[chosen]}, draws, seed_for(params, "choices", name, value),
-                        common=value in same_run)
+        got = bootstrap({value: terms[value], chosen: same_run.get(value, terms[chosen])}, draws,
+                        seed_for(params, "choices", name, value), common=value in same_run)
         out[value] = {stat: got[stat][f"{value}_minus_{chosen}"] for stat in PAIRED}
+        if value in same_run:  # how many true spheres both matched
+            out[value]["spheres"] = got[PAIRED[-1]]["common"]["spheres"]
     return out
 
 
@@ -309,29 +311,58 @@ def spin_choice(params: dict, settings) -> dict:
     return {"settings": out}
 
 
+def beside_configured(sim_dir: Path, params: dict, switched: dict, setting: str) -> dict:
+    """{"ours": Score, "switched": Score} over one val simulation's windows (farneback): ours as configured and
+    ours under the `switched` params de-animate each window in one run, so that their common tallies are over the
+    true spheres both matched (`ablation`'s job; stages.evaluate.sim_scores scores the estimators of one params)."""
+    from pipeline.deanimate import inference_threads
+    from pipeline.evaluation import Score, score_window
+    from stages.common import worker_threads
+    from stages.evaluate import deanimators, sim_windows
+
+    inference_threads(worker_threads(params))
+    q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
+    sim, frames, starts = sim_windows(params, setting, SPLIT, sim_dir)
+    info = load_info(sim_dir)
+    dean = {name: deanimators(p, setting, "farneback", MAIN_INPUT, info, OURS)["ours"]
+            for name, p in (("ours", params), ("switched", switched))}
+    scores = {name: Score(future) for name in dean}
+    for t in starts:
+        score_window(scores, dean, sim, frames, t, q, future)
+    return scores
+
+
 def ablation(params: dict, settings) -> dict:
     """Ours on the val windows (farneback) as configured, and with each of its parts (pipeline.deanimate.PARTS)
     switched to its other choice in turn: label accuracy, detection mIoU, position error at steps 1 and 20,
     velocity error at step 1, reconstruction MSE, each setting; the thesis's estimator (every part its own)
-    beside them."""
+    beside them. Each switched part is scored beside ours as configured, and paired with it over the true
+    spheres both matched (`detector: thesis` misses some)."""
+    from pipeline.evaluation import Score
     from pipeline.report import ablation_row as row
+    from stages import paths
+    from stages.common import parallel_map
     from stages.evaluate import evaluate_split
 
-    out, pooled = {}, {}
+    out, pooled, beside = {}, {}, {}
     for setting in settings:
-        out[setting] = {}
-        for part in ["ours", *PARTS]:
+        scores, _, mm, terms = evaluate_split(params, setting, "farneback", MAIN_INPUT, SPLIT, progress=False)
+        out[setting] = {"ours": row(scores["ours"].metrics(mm)), "thesis": row(scores["thesis"].metrics(mm))}
+        for est in ESTIMATORS:
+            pooled.setdefault(est, []).extend(terms[est])
+        beside.setdefault("thesis", []).extend(terms["ours"])
+        dirs = sim_dirs(paths.sims(setting, SPLIT))
+        for part in PARTS:  # its other choice: the thesis's, or for a part where ours is the thesis's, ours'
             p = copy.deepcopy(params)
-            if part != "ours":  # its other choice: the thesis's, or for a part where ours is the thesis's, ours'
-                p["evaluate"][part] = next(c for c in PARTS[part] if c != params["evaluate"][part])
-            scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False,
-                                                  estimators=ESTIMATORS if part == "ours" else OURS)
-            out[setting][part] = {**row(scores["ours"].metrics(mm)), **({"value": p["evaluate"][part]} if part in PARTS else {})}
-            pooled.setdefault(part, []).extend(terms["ours"])
-            if part == "ours":
-                out[setting]["thesis"] = row(scores["thesis"].metrics(mm))
-                pooled.setdefault("thesis", []).extend(terms["thesis"])
-    return {"settings": out, "parts": list(PARTS), "paired": paired(pooled, "ours", params, "ablation", ("thesis",))}
+            p["evaluate"][part] = next(c for c in PARTS[part] if c != params["evaluate"][part])
+            merged = Score(int(params["buffer"]["future"]))
+            for scores in parallel_map(beside_configured, [(d, params, p, setting) for d in dirs], params["parallel"],
+                                       f"ablation {setting} {part}", progress=False):
+                merged.merge(scores["switched"])
+                pooled.setdefault(part, []).append(scores["switched"].terms())
+                beside.setdefault(part, []).append(scores["ours"].terms())
+            out[setting][part] = {**row(merged.metrics(mm)), "value": p["evaluate"][part]}
+    return {"settings": out, "parts": list(PARTS), "paired": paired(pooled, "ours", params, "ablation", beside)}
 
 
 def module_constant(params: dict, settings, module: str, name: str, values, row) -> dict:

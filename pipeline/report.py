@@ -331,17 +331,20 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
     if not ab:
         return []
     ev = params["evaluate"]
-    rows, means, labels = [], {}, {}
+    rows, ours, labels = [], [], {}
     for s, variants in ab["settings"].items():
         for name, m in variants.items():
             labels[name] = {"ours": "ours as configured", "thesis": "the thesis's estimator"}.get(name) or \
                 f"ours, `{name}: {yaml_value(m['value'])}`"
             rows.append([s, labels[name], *(fmt(m[key], d) for _, key, d in ABLATED)])
-            means.setdefault(name, []).append(m["position_20"])
-    worst = max((n for n in means if n not in ("ours", "thesis")), key=lambda n: np.mean(means[n]))
+            ours += [m["position_20"]] if name == "ours" else []
     pairs = ab.get("paired") or {}
+    ranked = sorted((n for n in pairs if n in ab.get("parts", [])), key=lambda n: -pairs[n]["position.20"]["value"])
+    worst = (f"the part whose loss costs most there is `{ranked[0]}` ({with_ci(pairs[ranked[0]]['position.20'], 2)} "
+             "px more without it, over the spheres both matched: the second table). ") if ranked else ""
     diffs = [[labels[name], *(marked(diff[k], d) for k, d in (("label_accuracy", 3), ("position.1", 3),
-                                                              ("position.20", 2)))] for name, diff in pairs.items()]
+                                                              ("position.20", 2))), str(diff.get("spheres", "—"))]
+             for name, diff in pairs.items()]
     picked = rule_picks({name: diff for name, diff in pairs.items() if name in ab.get("parts", [])})
     # Its rows of ours as configured and of the thesis's estimator are this run's val numbers, or it was measured
     # on another state of the method.
@@ -353,21 +356,22 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
                 f"({', '.join(stale)}): the table holds another state of the method, and `python -m experiments.choices "
                 "--only ablation` measures it again. ")
     paired_table = ["Each switched part (and the thesis's estimator) minus ours as configured, on every setting's val "
-                    "simulations together, with the 95% interval of the paired bootstrap over simulations (each "
-                    "switched run over its own matched spheres: `detector: thesis` misses some; the thesis's estimator, "
-                    "scored in the configured run, over the spheres both matched); "
+                    "simulations together, with the 95% interval of the paired bootstrap over simulations, over the "
+                    "true spheres both matched (each switched part scored beside ours as configured in one run; "
+                    "`detector: thesis` and the thesis's estimator miss some); "
                     "**better** or **worse** where it excludes zero, ≈ where no difference was measured (the rule of "
                     "\"How choices were made\" " + ("keeps every part as configured" if picked is None else
                                                    f"switches to {labels[picked]}") + "):", "",
-                    table(["switched", "label acc", "pos 1", "pos 20"], diffs), ""] if diffs else []
+                    table(["switched", "label acc", "pos 1", "pos 20", "spheres both matched"], diffs), ""] \
+        if diffs else []
     return ["## What each part of ours buys (val)", "",
             "Ours on the val windows (farneback) as configured, then with one part at a time switched to its "
             "other choice: the thesis's, or where ours is the thesis's, the alternative "
             "(`dvc exp run -S evaluate.<part>=<value>` runs the same on the whole grid; "
             f"`python -m experiments.choices --only ablation`, measured at {ab['commit']}). {baseline}The configured "
             "parts: " + ", ".join(f"`{k}: {yaml_value(ev[k])}`" for k in ab.get("parts", [])) + ". "
-            f"Averaged over the settings, ours' step-20 error on val is {np.mean(means['ours']):.2f} px as configured; "
-            f"the part whose loss costs most there is `{worst}` ({np.mean(means[worst]):.2f} px without it). "
+            f"Averaged over the settings, ours' step-20 error on val is {np.mean(ours):.2f} px as configured"
+            f"{'; ' + worst if worst else '. '}"
             "The test split was scored once, as configured: the tables above.", "",
             table(["setting", "estimator", *(name for name, _, _ in ABLATED)], rows), "", *paired_table]
 

@@ -241,9 +241,17 @@ def test_the_choices_experiment_measures_on_val(repo):
             assert set(out[entry]["paired"]) < values and len(out[entry]["paired"]) == len(values) - 1, entry
         assert set(out["ablation"]["paired"]) == {*PARTS, "thesis"}
         for diffs in [d for entry in (*sweeps, "ablation") for d in out[entry]["paired"].values()]:
-            assert set(diffs) == {"label_accuracy", "position.1", "position.20"}
+            stats = {k: v for k, v in diffs.items() if k != "spheres"}
+            assert set(stats) == {"label_accuracy", "position.1", "position.20"}
             assert all(d["ci"][0] <= d["ci"][1] and d["verdict"] in ("better", "worse", "no difference measured")
-                       for d in diffs.values())
+                       for d in stats.values())
+        # the ablation pairs each switched part with ours as configured over the true spheres both matched: all
+        # that ours matches where the part leaves the circles as they are, fewer where the thesis's detector misses
+        ablated = out["ablation"]["paired"]
+        matched = sum(json.loads((repo / "metrics" / s / "farneback" / "buffer_flow" / "val" / "ours.json")
+                                 .read_text())["matched_spheres"] for s in settings)
+        assert all(ablated[part]["spheres"] == matched for part in ("velocity", "labels", "spin", "launch", "decision"))
+        assert ablated["thesis"]["spheres"] <= matched and ablated["detector"]["spheres"] <= matched
         # so do the other module constants' sweeps at their configured values
         from pipeline.deanimate import (BOUNCE_SPIN, EARLY_BOUNCE, LAUNCH_VELOCITY, REPLAY_START, SPIN_BRAKING,
                                         THROUGH, WALL_ITERATIONS, WALL_OR_COLLISION, WALL_SPIN)

@@ -102,6 +102,21 @@ def test_the_ablation_says_whether_its_configured_rows_are_this_runs_val(tmp_pat
     text = parts_section(smoke_params, Measured(tmp_path, choices={"ablation": ab}), {})[2]
     assert "are not this run's val numbers** (friction/thesis)" in text
 
+    # the part whose loss costs most is the one whose paired difference (over the spheres both matched) is largest,
+    # not the one whose own mean is: `detector: thesis`'s own spheres are fewer and harder
+    def diff(v: float) -> dict:
+        return {"value": v, "ci": [v - 1, v + 1], "verdict": "worse"}
+
+    ab["parts"] = ["detector", "labels"]
+    for s in SETTINGS:
+        ab["settings"][s]["labels"] = {**ablation_row(metrics(8.0)), "value": "cnn"}
+    ab["paired"] = {name: {"label_accuracy": diff(0.0), "position.1": diff(0.1), "position.20": diff(v)}
+                    for name, v in (("thesis", 15.0), ("detector", 2.0), ("labels", 3.0))}
+    ab["paired"]["detector"]["spheres"] = 570
+    lines = "\n".join(parts_section(smoke_params, Measured(tmp_path, choices={"ablation": ab}), {})).splitlines()
+    assert "the part whose loss costs most there is `labels` (3.00 [2.00, 4.00] px more without it" in lines[2]
+    assert any(line.startswith("| ours, `detector: thesis` |") and line.endswith("| 570 |") for line in lines)
+
 
 def test_the_spynet_rows_get_this_runs_epe_beside_them_only_where_it_is_not_theirs(tmp_path, smoke_params):
     settings = smoke_params["grid"]["settings"]
