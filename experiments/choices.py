@@ -352,12 +352,16 @@ def ablation(params: dict, settings) -> dict:
             pooled.setdefault(est, []).extend(terms[est])
         beside.setdefault("thesis", []).extend(terms["ours"])
         dirs = sim_dirs(paths.sims(setting, SPLIT))
+        own = [{k: v for k, v in t.items() if "_common" not in k} for t in terms["ours"]]
         for part in PARTS:  # its other choice: the thesis's, or for a part where ours is the thesis's, ours'
             p = copy.deepcopy(params)
             p["evaluate"][part] = next(c for c in PARTS[part] if c != params["evaluate"][part])
             merged = Score(int(params["buffer"]["future"]))
-            for scores in parallel_map(beside_configured, [(d, params, p, setting) for d in dirs], params["parallel"],
-                                       f"ablation {setting} {part}", progress=False):
+            for i, scores in enumerate(parallel_map(beside_configured, [(d, params, p, setting) for d in dirs],
+                                                    params["parallel"], f"ablation {setting} {part}", progress=False)):
+                if {k: v for k, v in scores["ours"].terms().items() if "_common" not in k} != own[i]:
+                    raise RuntimeError(f"ablation {setting} {part}: ours as configured scored beside it is not its own "
+                                       f"run's ({dirs[i]})")  # what scoring beside another must never change
                 merged.merge(scores["switched"])
                 pooled.setdefault(part, []).append(scores["switched"].terms())
                 beside.setdefault(part, []).append(scores["ours"].terms())

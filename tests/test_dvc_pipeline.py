@@ -246,12 +246,15 @@ def test_the_choices_experiment_measures_on_val(repo):
             assert all(d["ci"][0] <= d["ci"][1] and d["verdict"] in ("better", "worse", "no difference measured")
                        for d in stats.values())
         # the ablation pairs each switched part with ours as configured over the true spheres both matched: all
-        # that ours matches where the part leaves the circles as they are, fewer where the thesis's detector misses
+        # that ours matches where the part leaves the circles as they are
         ablated = out["ablation"]["paired"]
         matched = sum(json.loads((repo / "metrics" / s / "farneback" / "buffer_flow" / "val" / "ours.json")
                                  .read_text())["matched_spheres"] for s in settings)
         assert all(ablated[part]["spheres"] == matched for part in ("velocity", "labels", "spin", "launch", "decision"))
-        assert ablated["thesis"]["spheres"] <= matched and ablated["detector"]["spheres"] <= matched
+        # the thesis's row is over the spheres both estimators matched in the configured run: its val compare.json's
+        common = sum(json.loads((repo / "metrics" / s / "farneback" / "buffer_flow" / "val" / "compare.json")
+                                .read_text())["position.20"]["common"]["spheres"] for s in settings)
+        assert ablated["thesis"]["spheres"] == common
         # so do the other module constants' sweeps at their configured values
         from pipeline.deanimate import (BOUNCE_SPIN, EARLY_BOUNCE, LAUNCH_VELOCITY, REPLAY_START, SPIN_BRAKING,
                                         THROUGH, WALL_ITERATIONS, WALL_OR_COLLISION, WALL_SPIN)
