@@ -314,22 +314,16 @@ def spin_choice(params: dict, settings) -> dict:
 def beside_configured(sim_dir: Path, params: dict, switched: dict, setting: str) -> dict:
     """{"ours": Score, "switched": Score} over one val simulation's windows (farneback): ours as configured and
     ours under the `switched` params de-animate each window in one run, so that their common tallies are over the
-    true spheres both matched (`ablation`'s job; stages.evaluate.sim_scores scores the estimators of one params)."""
+    true spheres both matched (`ablation`'s job)."""
     from pipeline.deanimate import inference_threads
-    from pipeline.evaluation import Score, score_window
     from stages.common import worker_threads
-    from stages.evaluate import deanimators, sim_windows
+    from stages.evaluate import deanimators, scored_windows
 
     inference_threads(worker_threads(params))
-    q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
-    sim, frames, starts = sim_windows(params, setting, SPLIT, sim_dir)
     info = load_info(sim_dir)
-    dean = {name: deanimators(p, setting, "farneback", MAIN_INPUT, info, OURS)["ours"]
-            for name, p in (("ours", params), ("switched", switched))}
-    scores = {name: Score(future) for name in dean}
-    for t in starts:
-        score_window(scores, dean, sim, frames, t, q, future)
-    return scores
+    return scored_windows(params, setting, SPLIT, sim_dir,
+                          {name: deanimators(p, setting, "farneback", MAIN_INPUT, info, OURS)["ours"]
+                           for name, p in (("ours", params), ("switched", switched))})
 
 
 def ablation(params: dict, settings) -> dict:

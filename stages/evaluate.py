@@ -71,10 +71,16 @@ def sim_scores(sim_dir: Path, params: dict, setting: str, flow: str, input_name:
                estimators=ESTIMATORS) -> dict[str, Score]:
     """{estimator: Score} over one simulation's windows (a worker's job)."""
     inference_threads(worker_threads(params))
+    return scored_windows(params, setting, split, sim_dir,
+                          deanimators(params, setting, flow, input_name, load_info(sim_dir), estimators))
+
+
+def scored_windows(params: dict, setting: str, split: str, sim_dir: Path, dean: dict) -> dict[str, Score]:
+    """{name: Score} over one simulation's windows, each de-animator of `dean` ({name: Deanimator}) on every one
+    (experiments.choices also scores ours under two params side by side)."""
     q, future = int(params["buffer"]["q"]), int(params["buffer"]["future"])
     sim, frames, starts = sim_windows(params, setting, split, sim_dir)
-    dean = deanimators(params, setting, flow, input_name, load_info(sim_dir), estimators)
-    scores = {est: Score(future) for est in dean}
+    scores = {name: Score(future) for name in dean}
     for t in starts:
         score_window(scores, dean, sim, frames, t, q, future)
     return scores
