@@ -326,6 +326,12 @@ def beside_configured(sim_dir: Path, params: dict, switched: dict, setting: str)
                            for name, p in (("ours", params), ("switched", switched))})
 
 
+def own_sums(terms: dict) -> dict:
+    """A Score.terms() without its sums over the spheres every de-animator matched: what scoring beside another
+    de-animator must leave as it is."""
+    return {k: v for k, v in terms.items() if "_common" not in k}
+
+
 def ablation(params: dict, settings) -> dict:
     """Ours on the val windows (farneback) as configured, and with each of its parts (pipeline.deanimate.PARTS)
     switched to its other choice in turn: label accuracy, detection mIoU, position error at steps 1 and 20,
@@ -346,14 +352,14 @@ def ablation(params: dict, settings) -> dict:
             pooled.setdefault(est, []).extend(terms[est])
         beside.setdefault("thesis", []).extend(terms["ours"])
         dirs = sim_dirs(paths.sims(setting, SPLIT))
-        own = [{k: v for k, v in t.items() if "_common" not in k} for t in terms["ours"]]
+        configured = [own_sums(t) for t in terms["ours"]]
         for part in PARTS:  # its other choice: the thesis's, or for a part where ours is the thesis's, ours'
             p = copy.deepcopy(params)
             p["evaluate"][part] = next(c for c in PARTS[part] if c != params["evaluate"][part])
             merged = Score(int(params["buffer"]["future"]))
             for i, scores in enumerate(parallel_map(beside_configured, [(d, params, p, setting) for d in dirs],
                                                     params["parallel"], f"ablation {setting} {part}", progress=False)):
-                if {k: v for k, v in scores["ours"].terms().items() if "_common" not in k} != own[i]:
+                if own_sums(scores["ours"].terms()) != configured[i]:
                     raise RuntimeError(f"ablation {setting} {part}: ours as configured scored beside it is not its own "
                                        f"run's ({dirs[i]})")  # what scoring beside another must never change
                 merged.merge(scores["switched"])

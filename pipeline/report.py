@@ -337,7 +337,8 @@ def parts_section(params: dict, res, published: dict) -> list[str]:
             labels[name] = {"ours": "ours as configured", "thesis": "the thesis's estimator"}.get(name) or \
                 f"ours, `{name}: {yaml_value(m['value'])}`"
             rows.append([s, labels[name], *(fmt(m[key], d) for _, key, d in ABLATED)])
-            ours += [m["position_20"]] if name == "ours" else []
+            if name == "ours":
+                ours.append(m["position_20"])
     pairs = ab.get("paired") or {}
     ranked = sorted((n for n in pairs if n in ab.get("parts", [])), key=lambda n: -pairs[n]["position.20"]["value"])
     worst = (f"the part whose loss costs most there is `{ranked[0]}` ({with_ci(pairs[ranked[0]]['position.20'], 2)} "
