@@ -505,6 +505,15 @@ def bounce_spin(params: dict, settings) -> dict:
     return module_constant(params, settings, "pipeline.deanimate", "BOUNCE_SPIN", BOUNCE_SPINS, _spin_and_steps)
 
 
+def replay_fit(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.REPLAY_FIT` (the velocity that the one-frame replay through a collision in
+    the last frame starts from: fitted to land on the centre seen at t+q, or the buffer's as it is): the spin
+    errors at t+q and the position errors, each setting."""
+    from pipeline.deanimate import REPLAY_FITS
+
+    return module_constant(params, settings, "pipeline.deanimate", "REPLAY_FIT", REPLAY_FITS, _spin_and_steps)
+
+
 def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
     """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
     not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
@@ -552,7 +561,7 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "spin_braking": spin_braking, "through": through,
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
         "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision, "early_bounce": early_bounce,
-        "launch_velocity": launch_velocity, "bounce_spin": bounce_spin,
+        "launch_velocity": launch_velocity, "bounce_spin": bounce_spin, "replay_fit": replay_fit,
         "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
         "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)}}
 

@@ -121,6 +121,13 @@ LAUNCH_AGREEMENT = 3 * ACCEL_SD
 # "bounce_spin").
 BOUNCE_SPINS = ("fitted", "none")
 BOUNCE_SPIN = "none"
+# The velocity at t+q-1 that the one-frame replay carries a sphere through a collision in the last frame from:
+# "fitted", the one nearest the buffer's that lands it on the centre seen at t+q (`Deanimator.fit_replay`: where
+# in a physics step the contact falls changes the velocity it leaves, so a start a fraction of a pixel off can
+# leave it far off); "none", the buffer's as it is (the val numbers: experiments/choices.json, "replay_fit").
+REPLAY_FITS = ("fitted", "none")
+REPLAY_FIT = "none"
+REPLAY_ITERATIONS = 4
 
 
 def bounce_start(tau: float, launched: float, least: int = 1) -> int | None:
@@ -243,7 +250,7 @@ def check_choices() -> None:
                                  ("WALL_OR_COLLISION", WALL_OR_COLLISION, WALL_OR_COLLISIONS),
                                  ("EARLY_BOUNCE", EARLY_BOUNCE, EARLY_BOUNCES),
                                  ("LAUNCH_VELOCITY", LAUNCH_VELOCITY, LAUNCH_VELOCITIES),
-                                 ("BOUNCE_SPIN", BOUNCE_SPIN, BOUNCE_SPINS)):
+                                 ("BOUNCE_SPIN", BOUNCE_SPIN, BOUNCE_SPINS), ("REPLAY_FIT", REPLAY_FIT, REPLAY_FITS)):
         if value not in choices:
             raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
 
@@ -357,7 +364,8 @@ class Deanimator:
         frame (the second difference beyond what friction makes, `Replay.collision`; the replayed centre within
         REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries
         through it, with the labels' masses (a wall reverses the velocity, not the spin; BOUNCE_SPIN "fitted": with
-        the spin about the vertical before a wall that `fit_wall_spin` finds); for one whose collision
+        the spin about the vertical before a wall that `fit_wall_spin` finds; REPLAY_FIT "fitted": from the
+        velocity that `fit_replay` finds); for one whose collision
         came a frame earlier, the state that `fit_through` finds (or `fit_bounces`' where it lands nearer,
         WALL_OR_COLLISION); for one leaving a wall it hit before the buffer, the spin (and where it lands on the
         buffer, the velocity) that `fit_bounces` finds. The val numbers of each (`spin`, `bounce_frames`,
@@ -396,6 +404,10 @@ class Deanimator:
                                                                                sliding, braking)
             states, _ = self.rollout(balls, start, v, start_spins, 1)
             carried = collided & (np.abs(cam.project(states[1, :, 0:3]) - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
+            if REPLAY_FIT == "fitted" and carried.any():
+                states, v = self.fit_replay(states, balls, start, v, centres[-1], carried, last - 1 / self.fps,
+                                            sliding, braking)
+                start_spins = launch_spin(v, radii, last - 1 / self.fps, sliding, braking)
             if BOUNCE_SPIN == "fitted":
                 states = self.fit_wall_spin(states, balls, start, v, start_spins, centres[-1], carried)
             velocities = np.where(carried[:, None], states[1, :, 7:10], velocities)
@@ -454,6 +466,45 @@ class Deanimator:
         nearer = idx[off(fitted) < off(states)]
         out[:, nearer] = fitted[:, nearer]
         return out
+
+    def fit_replay(self, states, balls, positions, velocities, seen: np.ndarray, which: np.ndarray, elapsed: float,
+                   sliding: float, braking: np.ndarray):
+        """The one-frame replay `states` (2, N, 13) from `positions` at `velocities` (N, 3) at t+q-1 (launch
+        spins, `elapsed` seconds after the launch), where for the spheres `which` it carried through a collision
+        their velocities there are fitted so that the replay lands them on the centres `seen` (N, 2) at t+q and
+        stays near the ones given: each pixel of landing weighs as much as a pixel per frame of velocity
+        (Gauss-Newton on forward differences, REPLAY_ITERATIONS steps, each kept only where the cost falls, else
+        halved back). Returns the replay's states and the velocities (N, 3) it started from."""
+        cam, fps = self.camera, self.fps
+        radii = np.array([b.radius for b in balls])
+        idx = np.flatnonzero(which)
+        scale = cam.pixels_per_metre / fps  # m/s -> px/frame
+        x0 = velocities[idx, :2].ravel()
+
+        with World(self.world, cam, balls, fps, 0) as sim:
+            def play(x):
+                v = velocities.copy()
+                v[idx, :2] = x.reshape(-1, 2)
+                sim.reset(positions, v, launch_spin(v, radii, elapsed, sliding, braking))
+                begin = sim.state()
+                sim.step_frame()
+                end = sim.state()
+                off = np.concatenate([(cam.project(end[idx, 0:3]) - seen[idx]).ravel(), (x - x0) * scale])
+                return off, np.stack([begin, end]), v
+
+            best = play(x0)
+            x, step = x0, None
+            for _ in range(REPLAY_ITERATIONS):
+                if step is None:  # a new linearisation at the best start
+                    h = 1e-3  # m/s
+                    J = np.stack([(play(x + h * e)[0] - best[0]) / h for e in np.eye(len(x))], axis=1)
+                    step = np.clip(np.linalg.lstsq(J, -best[0], rcond=None)[0], -0.2, 0.2)
+                trial = play(x + step)
+                if (trial[0] ** 2).sum() < (best[0] ** 2).sum():
+                    best, x, step = trial, x + step, None
+                else:
+                    step = step / 2
+        return best[1], best[2]
 
     def last_wall(self, at: np.ndarray, velocity: np.ndarray, radius: float):
         """Where a sphere at `at` (3,) m, of `radius`, moving at `velocity` (3,) m/s, left a wall, back along its

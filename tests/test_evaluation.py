@@ -431,6 +431,44 @@ def test_ours_fits_the_spin_about_the_vertical_before_a_bounce_in_the_last_frame
     assert errors["none"][0] > 0.1 if wz else errors["none"] == errors["fitted"], errors
 
 
+@pytest.mark.parametrize("off", [[0.2, 0.0], [-0.2, 0.1], [0.0, 0.2]])
+def test_the_replay_through_a_collision_in_the_last_frame_fits_its_start_to_the_centre_seen(tmp_path, monkeypatch, off):
+    """A rolling sphere strikes one at rest between the buffer's last two frames; the first centre is `off` (px),
+    as the centres' noise puts it, so the velocity the replay starts from is off too. With `REPLAY_FIT` fitted,
+    the start that lands both spheres on the centres seen at t+q leaves ours' velocities at t+q at most 0.75 of
+    the unfitted replay's error from PyBullet's (0.51-0.68 here), and both replays carry the collision."""
+    params = composed()
+    w = params["world"]
+    r = float(w["radii"][1])
+    balls = [Ball(label=0, color=(0.5, 0.5, 0.5), radius=r, mass=float(w["masses"][1]),
+                  rolling_friction=float(w["rolling_frictions"][0]), lateral_friction=float(w["lateral_friction"]),
+                  spinning_friction=float(w["spinning_friction"]), restitution=float(w["restitution"]))] * 2
+    cam = Camera.from_params(params["camera"], w)
+    v0 = 1.5
+    with World(w, cam, balls, 30, 0) as world:
+        world.reset([[-0.2, 0.0, r], [2 * r, 0.05, r]], [[v0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+                    [[0.0, v0 / r, 0.0], [0.0, 0.0, 0.0]])
+        states = [world.state()]
+        for _ in range(8):
+            world.step_frame()
+            states.append(world.state())
+    states = np.stack(states)
+    q = 3
+    t = int(np.argmax(np.abs(np.diff(states[:, 1, 7])) > 0.1)) - q + 1  # the collision in the frame before t+q
+    truth = states[t + q]
+    circles = np.concatenate([buffer_circles(cam, states[:, k], t, q, r) for k in range(2)], axis=1)
+    circles[0, 0, :2] += off
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    errors = {}
+    for choice in ("fitted", "none"):
+        monkeypatch.setattr("pipeline.deanimate.REPLAY_FIT", choice)
+        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
+        d.replay.radii_px = circles[-1, :, 2]
+        velocity, _ = d.motion(circles, balls, np.zeros((2, 3)), None)  # the buffer's velocity: the replay's alone
+        errors[choice] = np.abs(velocity[:, :2] - truth[:, 7:9]).max()
+    assert errors["none"] < 0.05 and errors["fitted"] < 0.75 * errors["none"], errors
+
+
 @pytest.mark.parametrize("radius, x0", [(0, 0.21), (1, 0.24), (2, 0.22)])
 def test_a_collision_the_replay_does_not_carry_is_also_fitted_as_a_bounce(tmp_path, monkeypatch, radius, x0):
     """A sphere of each radius rolling at 2 m/s bounces off a wall between the first two buffer frames: the
