@@ -405,8 +405,8 @@ class Deanimator:
             states, _ = self.rollout(balls, start, v, start_spins, 1)
             carried = collided & (np.abs(cam.project(states[1, :, 0:3]) - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
             if REPLAY_FIT == "fitted" and carried.any():
-                states, v = self.fit_replay(states, balls, start, v, centres[-1], carried, last - 1 / self.fps,
-                                            sliding, braking)
+                states, v = self.fit_replay(balls, start, v, centres[-1], carried, last - 1 / self.fps, sliding,
+                                            braking)
                 start_spins = launch_spin(v, radii, last - 1 / self.fps, sliding, braking)
             if BOUNCE_SPIN == "fitted":
                 states = self.fit_wall_spin(states, balls, start, v, start_spins, centres[-1], carried)
@@ -467,14 +467,16 @@ class Deanimator:
         out[:, nearer] = fitted[:, nearer]
         return out
 
-    def fit_replay(self, states, balls, positions, velocities, seen: np.ndarray, which: np.ndarray, elapsed: float,
-                   sliding: float, braking: np.ndarray):
-        """The one-frame replay `states` (2, N, 13) from `positions` at `velocities` (N, 3) at t+q-1 (launch
-        spins, `elapsed` seconds after the launch), where for the spheres `which` it carried through a collision
-        their velocities there are fitted so that the replay lands them on the centres `seen` (N, 2) at t+q and
-        stays near the ones given: each pixel of landing weighs as much as a pixel per frame of velocity
-        (Gauss-Newton on forward differences, REPLAY_ITERATIONS steps, each kept only where the cost falls, else
-        halved back). Returns the replay's states and the velocities (N, 3) it started from."""
+    def fit_replay(self, balls, positions, velocities, seen: np.ndarray, which: np.ndarray, elapsed: float,
+                   sliding: float, braking: np.ndarray, h: float = 1e-3):
+        """The one-frame replay (2, N, 13) from `positions` at `velocities` (N, 3) at t+q-1 (launch spins,
+        `elapsed` seconds after the launch), where for the spheres `which` it carried through a collision their
+        velocities there are fitted so that the replay lands them on the centres `seen` (N, 2) at t+q and stays
+        near the ones given: each pixel of landing weighs as much as a pixel per frame of velocity (Gauss-Newton
+        on forward differences of `h` m/s, REPLAY_ITERATIONS steps, each kept only where the cost falls, else
+        halved back). Every play is in one world, whose contacts carry over from the play before (as in
+        `fit_through`): the first replays the start given. Returns the replay's states and the velocities (N, 3)
+        it started from."""
         cam, fps = self.camera, self.fps
         radii = np.array([b.radius for b in balls])
         idx = np.flatnonzero(which)
@@ -496,7 +498,6 @@ class Deanimator:
             x, step = x0, None
             for _ in range(REPLAY_ITERATIONS):
                 if step is None:  # a new linearisation at the best start
-                    h = 1e-3  # m/s
                     J = np.stack([(play(x + h * e)[0] - best[0]) / h for e in np.eye(len(x))], axis=1)
                     step = np.clip(np.linalg.lstsq(J, -best[0], rcond=None)[0], -0.2, 0.2)
                 trial = play(x + step)
