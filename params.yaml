@@ -126,6 +126,7 @@ flow:
       lr: 0.0003
       schedule: cosine
       moving_weight: 10
+      skip_unlearned: true
 train:
   epochs: 1
   iterations: 200

@@ -75,6 +75,8 @@ flow:
       lr: 0.0003
       schedule: cosine  # the lr within each level: constant | cosine (decays to 0 over the level's iterations)
       moving_weight: 10 # loss weight of sphere pixels against background pixels
+      skip_unlearned: true  # levels coarser than the coarsest that learned are not run (their flow: zero):
+                        # val mask EPE lower in every setting at 0.8x the time a pair (experiments/choices.json: spynet_levels)
 
 # The label classifier (thesis section 4.4): ResNet18, SGD, polynomial decay.
 train:

@@ -80,17 +80,12 @@ def farneback_scales(params: dict, settings, scales) -> dict:
 def spynet_runs(params: dict, settings, variants: dict) -> dict:
     """SpyNet trained as the train_spynet stage trains it with changes ({name: {flow.spynet or
     flow.spynet.train key: value}}; train_s includes reading the pairs), then its EPE on the val windows'
-    pairs and the milliseconds per pair (one pair at a time, this process alone): what a finer scale, a
-    longer training or a schedule buys the thesis's estimator."""
+    pairs and the milliseconds per pair (`spynet_measured`): what a finer scale, a longer training or a
+    schedule buys the thesis's estimator."""
     import time
 
-    import torch
-
-    from pipeline.flow import gray, spynet_flows
-    from pipeline.spynet import load_checkpoint as load_spynet
-    from stages.common import parallel_map
-    from stages.flow import sim_flows
-    from stages.train_spynet import learned_levels, trained_spynet
+    from pipeline.spynet import learned_levels
+    from stages.train_spynet import trained_spynet
 
     out = {}
     for name, change in variants.items():
@@ -104,26 +99,59 @@ def spynet_runs(params: dict, settings, variants: dict) -> dict:
             trained = time.perf_counter() - began
             learned = learned_levels(summary["levels"])
         else:  # the train_spynet stage's own
-            model, trained = load_spynet(Path("models/spynet/model.pt")), None
+            model, trained = configured_spynet(), None
             learned = learned_levels(json.loads(Path("models/spynet/train.json").read_text()).get("levels", []))
-        row = {**change, "train_s": trained, "learned_levels": learned, "epe": {}}
-        model.eval()
-        for setting in settings:
-            jobs = [(d, setting, SPLIT, p, "spynet", model) for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
-            sums = sum(r[4] for r in parallel_map(sim_flows, jobs, p["parallel"], f"spynet {name} {setting}"))
-            row["epe"][setting] = {"mask": sums[0] / sums[1], "frame": sums[2] / sums[3]}
-        frames = gray(load_simulation(sim_dirs(Path("data/sims") / settings[0] / SPLIT)[0], frame_ids=[1, 2],
-                                      with_masks=False).frames)
-        took = []  # the median of 20 pairs: one pair's time, not a stall's on a shared machine
-        with torch.inference_mode():
-            spynet_flows(model, frames[:1], frames[1:], float(sp["scale"]))  # warm-up
-            for _ in range(20):
-                began = time.perf_counter()
-                spynet_flows(model, frames[:1], frames[1:], float(sp["scale"]))
-                took.append(time.perf_counter() - began)
-        row["ms_per_pair"] = 1e3 * float(np.median(took))
-        out[name] = row
-        print("spynet", name, row, flush=True)
+        out[name] = {**change, "train_s": trained, "learned_levels": learned, **spynet_measured(model, p, settings, name)}
+        print("spynet", name, out[name], flush=True)
+    return out
+
+
+def configured_spynet():
+    """The train_spynet stage's SpyNet, as the flow and evaluate stages load it."""
+    from pipeline.spynet import load_checkpoint as load_spynet
+
+    return load_spynet(Path("models/spynet/model.pt"))
+
+
+def spynet_measured(model, params: dict, settings, name: str) -> dict:
+    """A SpyNet's EPE on the val windows' pairs, in the sphere masks and over the frame, and the milliseconds
+    per pair (the median of 20 pairs, one at a time, this process alone)."""
+    import time
+
+    import torch
+
+    from pipeline.flow import gray, spynet_flows
+    from stages.common import parallel_map
+    from stages.flow import sim_flows
+
+    model.eval()
+    row = {"first_level": model.first, "epe": {}}
+    for setting in settings:
+        jobs = [(d, setting, SPLIT, params, "spynet", model) for d in sim_dirs(Path("data/sims") / setting / SPLIT)]
+        sums = sum(r[4] for r in parallel_map(sim_flows, jobs, params["parallel"], f"spynet {name} {setting}"))
+        row["epe"][setting] = {"mask": sums[0] / sums[1], "frame": sums[2] / sums[3]}
+    frames = gray(load_simulation(sim_dirs(Path("data/sims") / settings[0] / SPLIT)[0], frame_ids=[1, 2],
+                                  with_masks=False).frames)
+    scale, took = float(params["flow"]["spynet"]["scale"]), []  # the median: one pair's time, not a stall's
+    with torch.inference_mode():
+        spynet_flows(model, frames[:1], frames[1:], scale)  # warm-up
+        for _ in range(20):
+            began = time.perf_counter()
+            spynet_flows(model, frames[:1], frames[1:], scale)
+            took.append(time.perf_counter() - began)
+    row["ms_per_pair"] = 1e3 * float(np.median(took))
+    return row
+
+
+def spynet_levels(params: dict, settings) -> dict:
+    """The train_spynet stage's SpyNet with the levels it runs (`flow.spynet.train.skip_unlearned`: from the
+    coarsest that learned) and with every level run, as trained (only which levels run differs)."""
+    model = configured_spynet()
+    configured = model.first
+    out = {f"from level {configured} (configured)": spynet_measured(model, params, settings, "configured")}
+    if configured:
+        model.first = 0
+        out["with every level"] = spynet_measured(model, params, settings, "every level")
     return out
 
 
@@ -563,7 +591,8 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision, "early_bounce": early_bounce,
         "launch_velocity": launch_velocity, "bounce_spin": bounce_spin, "replay_fit": replay_fit,
         "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
-        "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)}}
+        "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)},
+        "spynet_levels": lambda params, settings: {"settings": spynet_levels(params, settings)}}
 
 
 def commit() -> str:

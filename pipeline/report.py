@@ -588,6 +588,12 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
                      f"measured at {spynet['commit']})",
                      "SpyNet EPE in the sphere masks, val (px)",
                      " / ".join(fmt(r["epe"][s]["mask"], 3) for s in settings if s in r["epe"])])
+    levels = (ch or {}).get("spynet_levels", {})
+    for name, r in levels.get("settings", {}).items():
+        for where, what in (("mask", "in the sphere masks"), ("frame", "over the frame")):
+            rows.append([f"SpyNet run {name} (`flow.spynet.train.skip_unlearned`; the same weights; "
+                         f"{fmt(r['ms_per_pair'], 1)} ms a pair; measured at {levels['commit']})",
+                         f"SpyNet EPE {what}, val (px)", " / ".join(fmt(r["epe"][s][where], 3) for s in settings)])
     # The rows above were measured at a commit: where their configured SpyNet's EPE is not this run's flow stage's,
     # this run's beside them (the model has changed since).
     here = {s: (res.flow(s, "spynet") or {}).get("flow_epe", {}).get("val") for s in settings}
@@ -719,7 +725,8 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
             "what the renderer's tessellated outline is off a circle, on spheres rendered apart from every split), the evidence's floors (how far one measurement may outweigh the CNN), SpyNet's "
             "scale and its number of iterations (chosen for cost: the SpyNet rows above say what twice each buys, "
             "and the resized true flow what no training at a scale undoes; its schedule and how its iterations "
-            "are split between the levels are the val EPE's lowest of those rows at the same cost), and the "
+            "are split between the levels are the val EPE's lowest of those rows at the same cost, and the levels "
+            "it runs are the SpyNet run rows' lower val EPE, which is also the cheaper), and the "
             "profile's sizes (the time budget).", ""]
     return out
 

@@ -106,6 +106,9 @@ class SpyNet(nn.Module):
         super().__init__()
         self.levels = levels
         self.netBasic = nn.ModuleList([Basic() for _ in range(levels)])
+        # The coarsest level run: the coarser ones pass a zero flow on (`learned_levels`, set by the train_spynet
+        # stage where they learned nothing). Saved with the weights; a public checkpoint runs every level.
+        self.first = 0
         # Not persistent: the public state dicts hold only the convs.
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1), persistent=False)
@@ -162,10 +165,12 @@ class SpyNet(nn.Module):
         return out
 
     def coarse_to_fine(self, ones: list[torch.Tensor], twos: list[torch.Tensor], boxes=None) -> torch.Tensor | None:
-        """Flow at the finest of the given levels (None when none are given); `boxes` for the finest."""
+        """Flow at the finest of the given levels (None when none are given or run); `boxes` for the finest.
+        Levels below `first` are not run: their flow is zero."""
         flow = None
         for k, (one, two) in enumerate(zip(ones, twos)):
-            flow = self.refine(k, one, two, flow, boxes if k == len(ones) - 1 else None)
+            if k >= self.first:
+                flow = self.refine(k, one, two, flow, boxes if k == len(ones) - 1 else None)
         return flow
 
     def forward(self, one: torch.Tensor, two: torch.Tensor, boxes=None) -> torch.Tensor:
@@ -224,9 +229,11 @@ def load_weights(model: SpyNet, source: str | os.PathLike) -> SpyNet:
 
 
 def save_checkpoint(path: Path | str, model: SpyNet, scale: float) -> None:
-    """The weights, their level count and the frame scale they were trained at, written whole or not at all."""
+    """The weights, their level count, the coarsest level run and the frame scale they were trained at, written
+    whole or not at all."""
     with atomic_file(path) as tmp:
-        torch.save({"state_dict": model.state_dict(), "levels": model.levels, "scale": float(scale)}, tmp)
+        torch.save({"state_dict": model.state_dict(), "levels": model.levels, "first": model.first,
+                    "scale": float(scale)}, tmp)
 
 
 def load_checkpoint(path: Path | str) -> SpyNet:
@@ -238,6 +245,7 @@ def load_checkpoint(path: Path | str) -> SpyNet:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
         model = SpyNet(levels=int(ckpt["levels"]))
         model.load_state_dict(ckpt["state_dict"])
+        model.first = int(ckpt.get("first", 0))  # written before 2026-12-24: every level
     except Exception as exc:  # unpickling, key and shape errors all mean a bad checkpoint
         raise DataError(f"{path}: not a SpyNet checkpoint ({type(exc).__name__}: {exc})".splitlines()[0]) from None
     return model.eval()
@@ -271,6 +279,13 @@ def flow_pairs(model: SpyNet, frames1: np.ndarray, frames2: np.ndarray, batch_si
 
 
 SCHEDULES = ("constant", "cosine")  # the learning rate within a level (train_spynet)
+
+
+def learned_levels(levels: list[dict]) -> list[int]:
+    """The levels whose loss ended below 0.9x that of the coarser levels' flow alone (train.json's `levels`). On
+    the default data only the two finest (32 and 64 px) ever do; where neither does, SpyNet's flow is about zero
+    (on val: twice the default iterations, or the cosine schedule)."""
+    return [k for k, lv in enumerate(levels) if lv["loss"] is not None and lv["loss"] < 0.9 * lv["coarser_flow_alone"]]
 
 
 def _level_batch(model: SpyNet, k: int, images1, images2, flows, weights, idx, device, crop: int, gen):

@@ -19,7 +19,7 @@ from pipeline.atomic import write_text
 from pipeline.dataset import load_info, load_simulation, sim_dirs
 from pipeline.errors import ConfigError, DataError
 from pipeline.flow import downscale, downscale_flow, gray, ground_truth_flow
-from pipeline.spynet import SCHEDULES, SpyNet, load_weights, save_checkpoint, train_spynet
+from pipeline.spynet import SCHEDULES, SpyNet, learned_levels, load_weights, save_checkpoint, train_spynet
 from stages import paths
 from stages.common import parallel_map, stage_args
 
@@ -73,8 +73,10 @@ def spynet_training_set(params: dict, sims_root: Path, progress: bool = True):
 
 def trained_spynet(params: dict, sims_root: Path, progress: bool = True) -> tuple[SpyNet, dict]:
     """SpyNet trained as flow.spynet.train says on the train splits (experiments/choices.py trains its variants
-    here too), and what train.json records: the pairs, the loss per iteration and, per level, the mean loss
-    over its last tenth of iterations beside that of the coarser levels' flow alone on the same batches."""
+    here too), and what train.json records: the pairs, the loss per iteration, per level the mean loss over its
+    last tenth of iterations beside that of the coarser levels' flow alone on the same batches, and the coarsest
+    level run (`first`): with `skip_unlearned`, the coarsest that learned, where one did (the coarser ones made
+    the val flow worse: experiments/choices.json's spynet_levels)."""
     sp = params["flow"]["spynet"]
     tr = sp["train"]
     torch.manual_seed(int(params["seed"]))  # the initial weights too: the same params give the same SpyNet
@@ -90,15 +92,10 @@ def trained_spynet(params: dict, sims_root: Path, progress: bool = True) -> tupl
         tail = slice(end - max(1, n // 10), end) if n else slice(0, 0)
         levels.append({"iterations": n, "loss": float(np.mean(history[tail])) if n else None,
                        "coarser_flow_alone": float(np.mean(alone[tail])) if n else None})
+    learned = learned_levels(levels)
+    model.first = learned[0] if tr["skip_unlearned"] and learned else 0
     return model, {"source": "trained", "pairs": len(ones), "final_loss": history[-1] if history else None,
-                   "levels": levels, "loss": history}
-
-
-def learned_levels(levels: list[dict]) -> list[int]:
-    """The levels whose loss ended below 0.9x that of the coarser levels' flow alone. On the default data only
-    the two finest (32 and 64 px) ever do; where neither does, SpyNet's flow is about zero (on val: twice the
-    default iterations, or the cosine schedule)."""
-    return [k for k, lv in enumerate(levels) if lv["loss"] is not None and lv["loss"] < 0.9 * lv["coarser_flow_alone"]]
+                   "first": model.first, "levels": levels, "loss": history}
 
 
 def main(argv: list[str]) -> None:

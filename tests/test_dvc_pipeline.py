@@ -118,9 +118,14 @@ def test_retrained_spynet_is_the_same_spynet(repo):
     """Seeded from params alone, initial weights included: a forced rerun changes no output, so nothing after it reruns."""
     dvc("repro", "--force", "--single-item", "train_spynet", cwd=repo)
     assert json.loads(dvc("status", "--json", cwd=repo)) == {}
-    levels = json.loads((repo / "models" / "spynet" / "train.json").read_text())["levels"]
+    summary = json.loads((repo / "models" / "spynet" / "train.json").read_text())
+    levels = summary["levels"]
     assert [lv["iterations"] for lv in levels] == SMOKE["flow"]["spynet"]["train"]["iterations"]
     assert all(lv["loss"] > 0 and lv["coarser_flow_alone"] > 0 for lv in levels)
+    # it runs from the coarsest level that learned (flow.spynet.train.skip_unlearned), as its checkpoint says
+    from pipeline.spynet import learned_levels, load_checkpoint
+    learned = learned_levels(levels)
+    assert summary["first"] == (learned[0] if learned else 0) == load_checkpoint(repo / "models/spynet/model.pt").first
 
 
 def test_changing_lr_touches_only_train_evaluate_report(repo, tmp_path):
@@ -219,6 +224,12 @@ def test_the_choices_experiment_measures_on_val(repo):
         assert all(r["ms_per_pair"] > 0 and set(r["learned_levels"]) <= set(range(6)) for r in spynet.values())
         assert spynet["as configured"]["train_s"] is None and all(r["train_s"] > 0 for n, r in spynet.items()
                                                                    if n != "as configured")
+        # the configured SpyNet beside the same weights with every level run, where it skips some
+        levels = out["spynet_levels"]["settings"]
+        first = next(iter(levels))
+        assert first.startswith("from level ") and set(levels) <= {first, "with every level"}
+        assert all(set(r["epe"]) == set(settings) and r["ms_per_pair"] > 0 for r in levels.values())
+        assert levels[first]["epe"] == spynet["as configured"]["epe"]
         # smoke's SpyNet runs at 0.5: the true flow through the resize at twice that, 1.0, is the true flow
         floor = out["spynet_floor"]["settings"]
         assert set(floor) == {"zero flow", "scale 0.5", "scale 1"}

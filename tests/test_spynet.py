@@ -7,7 +7,8 @@ import torch
 
 from pipeline.errors import DataError
 from pipeline.flow import endpoint_errors
-from pipeline.spynet import SpyNet, backward_warp, flow_pairs, load_weights, train_spynet
+from pipeline.spynet import (SpyNet, backward_warp, flow_pairs, load_checkpoint, load_weights, save_checkpoint,
+                             train_spynet)
 
 
 def shifted_pairs(n: int, size: int, seed: int, max_shift: float = 3.0):
@@ -122,6 +123,34 @@ def test_flow_inside_boxes_is_the_whole_frames_flow(size, one_thread):
     assert nothing.shape == whole.shape and np.isfinite(nothing).all()
 
 
+def test_levels_below_the_first_run_are_a_zero_flow_and_the_checkpoint_keeps_it(tmp_path, one_thread):
+    """A SpyNet run from level 2 gives, bit for bit, the flow of the same weights whose levels 0 and 1 put out a
+    zero residual; it saves and loads with the level it runs from (an older checkpoint without it: every level)."""
+    torch.manual_seed(1)
+    model = SpyNet(levels=4).eval()
+    ones, twos, _ = shifted_pairs(2, 48, seed=5)
+    every = flow_pairs(model, ones, twos)
+    zeroed = SpyNet(levels=4).eval()
+    zeroed.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        for k in (0, 1):
+            last = list(zeroed.netBasic[k].netBasic)[-1]
+            last.weight.zero_()
+            last.bias.zero_()
+    model.first = 2
+    skipped = flow_pairs(model, ones, twos)
+    np.testing.assert_array_equal(skipped, flow_pairs(zeroed, ones, twos))
+    assert not np.array_equal(skipped, every)
+    save_checkpoint(tmp_path / "model.pt", model, 0.25)
+    loaded = load_checkpoint(tmp_path / "model.pt")
+    assert loaded.first == 2
+    np.testing.assert_array_equal(flow_pairs(loaded, ones, twos), skipped)
+    ckpt = torch.load(tmp_path / "model.pt", weights_only=True)
+    del ckpt["first"]
+    torch.save(ckpt, tmp_path / "old.pt")
+    np.testing.assert_array_equal(flow_pairs(load_checkpoint(tmp_path / "old.pt"), ones, twos), every)
+
+
 def test_training_learns_translations(one_thread):
     """The training loop's wiring (pyramid targets, scales, sign, coarse to fine) on a tiny budget.
 
@@ -200,7 +229,7 @@ def test_the_cosine_schedule_starts_each_level_at_lr_and_decays_within_it(one_th
 
 
 def test_a_level_learned_only_where_its_loss_fell_a_tenth_below_the_coarser_flow_alone():
-    from stages.train_spynet import learned_levels
+    from pipeline.spynet import learned_levels
 
     levels = [{"loss": 0.0016, "coarser_flow_alone": 0.0015},  # no better than the zero flow (the coarse levels here)
               {"loss": 0.064, "coarser_flow_alone": 0.139}, {"loss": 0.091, "coarser_flow_alone": 0.1},
