@@ -84,7 +84,8 @@ def spynet_runs(params: dict, settings, variants: dict) -> dict:
     schedule buys the thesis's estimator."""
     import time
 
-    from pipeline.spynet import learned_levels
+    from pipeline.spynet import learned_levels, load_checkpoint as load_spynet
+    from stages import paths
     from stages.train_spynet import trained_spynet
 
     out = {}
@@ -99,18 +100,11 @@ def spynet_runs(params: dict, settings, variants: dict) -> dict:
             trained = time.perf_counter() - began
             learned = learned_levels(summary["levels"])
         else:  # the train_spynet stage's own
-            model, trained = configured_spynet(), None
-            learned = learned_levels(json.loads(Path("models/spynet/train.json").read_text()).get("levels", []))
+            model, trained = load_spynet(paths.SPYNET), None
+            learned = learned_levels(json.loads((paths.SPYNET.parent / "train.json").read_text()).get("levels", []))
         out[name] = {**change, "train_s": trained, "learned_levels": learned, **spynet_measured(model, p, settings, name)}
         print("spynet", name, out[name], flush=True)
     return out
-
-
-def configured_spynet():
-    """The train_spynet stage's SpyNet, as the flow and evaluate stages load it."""
-    from pipeline.spynet import load_checkpoint as load_spynet
-
-    return load_spynet(Path("models/spynet/model.pt"))
 
 
 def spynet_measured(model, params: dict, settings, name: str) -> dict:
@@ -146,7 +140,10 @@ def spynet_measured(model, params: dict, settings, name: str) -> dict:
 def spynet_levels(params: dict, settings) -> dict:
     """The train_spynet stage's SpyNet with the levels it runs (`flow.spynet.train.skip_unlearned`: from the
     coarsest that learned) and with every level run, as trained (only which levels run differs)."""
-    model = configured_spynet()
+    from pipeline.spynet import load_checkpoint as load_spynet
+    from stages import paths
+
+    model = load_spynet(paths.SPYNET)
     configured = model.first
     out = {f"from level {configured} (configured)": spynet_measured(model, params, settings, "configured")}
     if configured:
