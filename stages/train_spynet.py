@@ -109,6 +109,9 @@ def main(argv: list[str]) -> None:
         if sp["train"]["schedule"] not in SCHEDULES:  # before the training set is read
             raise ConfigError(f"flow.spynet.train.schedule: expected one of {', '.join(SCHEDULES)}, "
                               f"got {sp['train']['schedule']!r}")
+        if not isinstance(sp["train"]["skip_unlearned"], bool):
+            raise ConfigError(f"flow.spynet.train.skip_unlearned: expected one of True, False, "
+                              f"got {sp['train']['skip_unlearned']!r}")
         model, summary = trained_spynet(params, Path(args.sims))
         finest = summary["levels"][-1]
         if finest["iterations"] and learned_levels(summary["levels"])[-1:] != [len(summary["levels"]) - 1]:

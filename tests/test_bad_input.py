@@ -85,13 +85,14 @@ def test_an_unknown_spin_is_refused_before_any_work(smoke_params, tmp_path):
     assert r.stderr.strip().splitlines()[-1] == "error: evaluate.spin: expected one of launch, rolling, got 'sideways'"
 
 
-def test_an_unknown_spynet_schedule_is_refused_before_any_work(params, tmp_path):
-    params["flow"]["spynet"]["train"]["schedule"] = "step"
+@pytest.mark.parametrize("key,value,message", [("schedule", "step", "expected one of constant, cosine, got 'step'"),
+                                               ("skip_unlearned", "yes", "expected one of True, False, got 'yes'")])
+def test_a_bad_spynet_training_setting_is_refused_before_any_work(params, tmp_path, key, value, message):
+    params["flow"]["spynet"]["train"][key] = value
     r = run_stage("train_spynet", "--params", str(write_params(tmp_path / "params.yaml", params)),
                   "--sims", str(tmp_path / "no-sims"), "--out", str(tmp_path / "spynet"), cwd=tmp_path)
     assert r.returncode == 1, r.stderr
-    assert r.stderr.strip().splitlines()[-1] == ("error: flow.spynet.train.schedule: expected one of constant, cosine, "
-                                                 "got 'step'")
+    assert r.stderr.strip().splitlines()[-1] == f"error: flow.spynet.train.{key}: {message}"
     assert not (tmp_path / "spynet").exists()
 
 
