@@ -32,7 +32,7 @@ from pipeline.camera import Camera
 from pipeline.cnn_inputs import flow_boxes, proposal_input
 from pipeline.detection import detect
 from pipeline.errors import ConfigError
-from pipeline.evidence import ACCEL_SD, friction_columns, label_evidence
+from pipeline.evidence import ACCEL_SD, friction_columns, label_evidence, motion_tells
 from pipeline.flow import farneback, gray, spynet_flows
 from pipeline.launch import ROLLING, launch_deceleration, launch_speed, launch_spin, still_sliding
 from pipeline.metrics import mean_l1
@@ -150,6 +150,7 @@ class Prediction:
     probs: np.ndarray         # (N, labels) the estimator's label probabilities (the thesis's: the CNN's)
     balls: list[Ball]         # recovered intrinsics
     states: np.ndarray        # (steps + 1, N, 13) world states from t+q on
+    told: np.ndarray | None = None  # (N,) ours: whether the motion tells the frictions apart (motion_tells)
     timings: dict = field(default_factory=dict)  # seconds: flow, detection, cnn, physics (ours: flow overlaps detection)
     elapsed: float = 0.0      # seconds, wall time of the whole prediction
 
@@ -845,7 +846,10 @@ class Deanimator:
         else:
             states, _ = self.rollout(balls, positions, velocities, spins, steps)
         timings["physics"] = time.perf_counter() - began
+        elapsed = time.perf_counter() - start
+        # not a part of the method (outside its time): what the report splits the labels by, on what they read
+        told = None if self.parts["labels"] == "cnn" else motion_tells(
+            circles, self.replay, None if first is None else first + len(circles) - 1)
         circles = np.concatenate([circles[:-1], last[None]])
-        return Prediction(circles, colours, velocity_px, labels, cnn_labels, posterior, balls, states,
-                          {k: timings[k] for k in ("flow", "detection", "cnn", "physics")},
-                          time.perf_counter() - start)
+        return Prediction(circles, colours, velocity_px, labels, cnn_labels, posterior, balls, states, told,
+                          {k: timings[k] for k in ("flow", "detection", "cnn", "physics")}, elapsed)

@@ -157,6 +157,7 @@ class Score:
         self.common, self.common_label_hits, self.common_cnn_hits = StepErrors(future), [], []
         # per matched sphere at t+q: |omega_xy error|, |omega_z error| (rad/s); slipping or rolling right
         self.spin_errors, self.vertical_errors, self.slip_hits = [], [], []
+        self.told = []  # per matched sphere, ours: whether its buffer's motion tells the frictions apart
 
     def merge(self, other: "Score") -> None:
         self.tally.tp += other.tally.tp
@@ -175,6 +176,7 @@ class Score:
         self.spin_errors += other.spin_errors
         self.vertical_errors += other.vertical_errors
         self.slip_hits += other.slip_hits
+        self.told += other.told
 
     def terms(self) -> dict[str, list[float]]:
         """The sums every scored number is a function of (STATISTICS), for one simulation."""
@@ -197,6 +199,8 @@ class Score:
         return out
 
     def metrics(self, mm_per_px: float) -> dict:
+        # the labels also by whether the buffer's motion tells the frictions apart (ours: its own evidence)
+        label_tags = {**self.errors.tags, "motion_tells": self.told} if self.told else self.errors.tags
         return {
             "detection": self.tally.scores(),
             "label_accuracy": float(np.mean(self.label_hits)) if self.label_hits else 0.0,
@@ -220,7 +224,7 @@ class Score:
             # the step-1 targets' tail and the labels' misses by the same conditions
             "step1_error_by": {what: self.errors.breakdown(1, what) for what in ("position", "velocity")}
             if self.label_hits else None,
-            "label_accuracy_by": by_condition(self.errors.tags, np.asarray(self.label_hits, dtype=float),
+            "label_accuracy_by": by_condition(label_tags, np.asarray(self.label_hits, dtype=float),
                                               lambda x: {"accuracy": float(x.mean())})
             if self.label_hits else None,
         }
@@ -370,6 +374,8 @@ def score_window(scores: dict[str, Score], deanimators: dict, sim, frames: dict,
             score.errors.add(cam, fps, pred.states[:, k], pos_px[g, future_px], vel_px[g, future_px], matched)
             score.label_hits += (pred.labels[k] == true_labels[g]).tolist()
             score.cnn_hits += (pred.cnn_labels[k] == true_labels[g]).tolist()
+            if pred.told is not None:
+                score.told += pred.told[k].tolist()
             spin, spin_true = pred.states[0, k, 10:12], true[g, 10:12]
             score.spin_errors += np.linalg.norm(spin - spin_true, axis=1).tolist()
             score.vertical_errors += np.abs(pred.states[0, k, 12] - true[g, 12]).tolist()

@@ -29,6 +29,9 @@ REST_FLOOR = 0.05    # rest weighs the frictions, but no surer than 1 / REST_FLO
 # The share of buffers whose spheres have met nothing since their launch without spin (`launched`): there the
 # launch says how each friction decelerates them (`launch_deceleration`; the val sweep: experiments.choices).
 LAUNCH_SHARE = 0.75
+# The motion tells the rolling frictions apart (`motion_tells`) where its likelihood of the likeliest is at least this
+# many times the least likely's: where the report splits the labels (not a method choice; nothing reads it to decide).
+TELLS = 2.0
 # Size and colour (appearance_likelihood).
 RADIUS_SD = 0.5      # px: circle fits are good to ~0.05 px; sizes of one set differ by >= 5 px
 CHROMA_SD = 0.02     # of r, g, b / (r + g + b): shading scales a flat colour's brightness, not its chromaticity
@@ -123,6 +126,14 @@ def friction_columns(labels: list[dict], replay) -> list[int]:
     """Each label's column among `replay.rolling_frictions` (KeyError: a friction the replay lacks)."""
     index = {float(f): j for j, f in enumerate(replay.rolling_frictions)}
     return [index[float(row["rolling_friction"])] for row in labels]
+
+
+def motion_tells(circles: np.ndarray, replay, launched: float | None = None) -> np.ndarray:
+    """(N,) whether the buffer's motion (circles (q, N, 3)) tells the rolling frictions apart (TELLS): a sphere
+    that slides through the buffer, or collides in it, decelerates alike under every one, and then the CNN alone
+    decides its friction."""
+    like = friction_likelihood(circles, replay, launched)
+    return like.max(axis=1) >= TELLS * like.min(axis=1)
 
 
 def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera,

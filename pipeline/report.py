@@ -855,12 +855,16 @@ def buffer_share(by: dict) -> str:
 
 
 def labels_left(m: dict) -> str:
-    """Where our wrong labels are: among the spheres colliding in the buffer and the others."""
-    by = (m.get("label_accuracy_by") or {}).get("collision_buffer")
-    if not by:
-        return ""
+    """Where our wrong labels are: among the spheres colliding in the buffer and the others, among those slipping
+    at t+q (sliding, every rolling friction decelerates a sphere alike) and those rolling, and among those whose
+    buffer's motion tells the frictions apart by our own evidence and the others; the splits overlap (a collision
+    leaves a sphere slipping)."""
+    by = m.get("label_accuracy_by") or {}
     parts = [f"{where}: {fmt(g['accuracy'], 2)} right of {g['n']} ({round((1 - g['accuracy']) * g['n'])} wrong)"
-             for where, g in (("spheres colliding in the buffer", by.get("true")), ("the others", by.get("false"))) if g]
+             for condition, named in (("collision_buffer", ("spheres colliding in the buffer", "the others")),
+                                      ("slipping", ("slipping at t+q", "rolling")),
+                                      ("motion_tells", ("the motion tells the frictions apart", "it does not")))
+             for where, g in zip(named, (by.get(condition, {}).get(k) for k in ("true", "false"))) if g]
     return "; ".join(parts)
 
 
@@ -870,6 +874,15 @@ def time_left(m: dict) -> str:
     b = {k: 1e3 * v for k, v in m["inference_s"]["breakdown"].items()}
     return (f"flows ready {b['flow']:.1f} (of it detection {b['detection']:.1f}), CNN and labels {b['cnn']:.1f}, "
             f"physics {b['physics']:.1f} ms")
+
+
+def time_beside(thesis: dict | None, ours: dict | None) -> str:
+    """The thesis's estimator's time per prediction in the same timed pass (the two alternate, window by window)
+    and ours over it: a busier or quieter host moves both, so the ratio is steadier than the bound's seconds."""
+    if not thesis or not ours:
+        return ""
+    return (f"the thesis's estimator in the same timed pass {1e3 * thesis['value']:.1f} ms; "
+            f"ours {ours['value'] / thesis['value']:.2f}x it")
 
 
 def targets_section(params: dict, res, published: dict) -> list[str]:
@@ -944,7 +957,9 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
                 ci=minus(s, flow, "detection.miou", MIOU_BOUND))
             if "inference_s" in m:
                 row("time per prediction (s)", cell, m["inference_s"]["mean"], TIME_BOUND, False, 4,
-                    left=time_left(m), ci=minus(s, flow, "inference_s", TIME_BOUND))
+                    time_beside(stat(res, s, flow, name="inference_s", estimator="thesis"),
+                                stat(res, s, flow, name="inference_s")),
+                    time_left(m), minus(s, flow, "inference_s", TIME_BOUND))
     if not rows:
         return []
     met = sum(m for m, _ in sure)
@@ -968,9 +983,11 @@ def targets_section(params: dict, res, published: dict) -> list[str]:
             "our labels; our spin: our state with the true spin; our labels: our state with the true labels; the "
             "costs overlap and do not add up), and which of them, put right alone, would meet the bound; for the "
             "step-1 targets, the share of the error that the spheres colliding in the buffer carry; for the labels, "
-            "where the wrong ones are; for the time, its parts.", "",
+            "where the wrong ones are; for the time, its parts. The time bound is in seconds on a shared 2-core "
+            "host, whose speed drifts with what else runs on it; beside it is the thesis's estimator timed in the "
+            "same pass, alternating with ours window by window, and ours over it, which that drift moves less.", "",
             table(["target", "cell", "ours", "bound", "met", "ours minus the bound [95% interval]",
-                   "the reference rollouts / the tail", "what is left"], rows), ""]
+                   "the reference rollouts / the tail / the same pass", "what is left"], rows), ""]
 
 
 def notes_section(params: dict, res, published: dict) -> list[str]:

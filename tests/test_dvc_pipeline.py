@@ -94,6 +94,11 @@ def test_report(repo):
     ours = json.loads((repo / "metrics" / setting / flow / "buffer_flow" / "ours.json").read_text())
     miou = next(r for r in rows if r[0] == "detection mIoU" and r[1] == f"{setting}/{flow}")
     assert float(miou[2]) == round(ours["detection"]["miou"], 4)
+    # the time beside the thesis's estimator's of the same timed pass, and ours over it
+    took = json.loads((repo / "metrics" / setting / flow / "buffer_flow" / "compare.json").read_text())["inference_s"]
+    time = next(r for r in rows if r[0] == "time per prediction (s)" and r[1] == f"{setting}/{flow}")
+    assert time[6] == (f"the thesis's estimator in the same timed pass {1e3 * took['thesis']['value']:.1f} ms; "
+                       f"ours {took['ours']['value'] / took['thesis']['value']:.2f}x it")
     assert {r[1] for r in rows} == {f"{s}/{f}" for s in SMOKE["grid"]["settings"] for f in SMOKE["grid"]["flows"]}
     for target, _, value, bound, met, interval, _, left in rows:
         higher = target in ("label accuracy", "detection mIoU")

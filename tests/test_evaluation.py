@@ -146,10 +146,13 @@ def test_the_labels_and_the_step_1_errors_are_broken_down_by_the_same_conditions
         tags["collision_buffer"] = np.array(collided)
         score.errors.add(cam, 30, states, pos + np.array(off)[:, None], vel, tags)
         score.label_hits += hits
+        score.told += [not c for c in collided[:2]] + [True]  # ours' own evidence, not a truth tag
     score.recon.append(0.0)
     m = score.metrics(1.0)
     by = m["label_accuracy_by"]["collision_buffer"]
     assert by["true"] == {"accuracy": 0.0, "n": 3} and by["false"] == {"accuracy": 1.0, "n": 3}
+    assert m["label_accuracy_by"]["motion_tells"] == {"true": {"accuracy": 0.6, "n": 5},
+                                                      "false": {"accuracy": 0.0, "n": 1}}
     assert by["true"]["n"] * by["true"]["accuracy"] + by["false"]["n"] * by["false"]["accuracy"] == \
         pytest.approx(m["label_accuracy"] * m["matched_spheres"])
     step1 = m["step1_error_by"]["position"]["collision_buffer"]
@@ -762,6 +765,8 @@ def test_the_estimators_are_compared_on_the_true_spheres_both_matched(sims, tmp_
     assert ours.common_cnn_hits == [ours.cnn_hits[i] for i in kept]
     assert ours.common.tags["collision_horizon"] == [ours.errors.tags["collision_horizon"][i] for i in kept]
     assert len(ours.errors.window_pos[20]) == len(ours.common.window_pos[20]) == 1
+    # ours says per matched sphere whether its motion tells the frictions apart: never in mass (one friction)
+    assert ours.told == [False] * len(ours.label_hits) and len(ours.told) == 3 and thesis.told == []
 
 
 def test_with_the_launch_unknown_ours_reads_no_frame_index(sims, tmp_path):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from pipeline.camera import Camera
-from pipeline.evidence import (APPEARANCE_FLOOR, MOTION_FLOOR, REST_FLOOR, appearance_likelihood,
-                               friction_likelihood, label_evidence)
+from pipeline.evidence import (APPEARANCE_FLOOR, MOTION_FLOOR, REST_FLOOR, TELLS, appearance_likelihood,
+                               friction_likelihood, label_evidence, motion_tells)
 from pipeline.motion import Replay
 from pipeline.scene import label_table
 from tests.conftest import composed
@@ -57,6 +57,13 @@ def test_the_motion_reads_rolling_stopping_rest_and_collision(world):
     np.testing.assert_allclose(ratio[7], 1.0, atol=1e-6)
     assert MOTION_FLOOR <= ratio[8] < 0.1          # nearer the low friction's rolling, no surer than the floor
     np.testing.assert_array_equal(friction_likelihood(circles[1:], replay), np.ones((9, 2)))  # two frames: nothing
+    # where the motion tells the frictions apart (what the report splits the labels by): the rolling and the rest,
+    # not the collision, the slide or the turn aside, nor a buffer of two frames, nor a world of one friction
+    np.testing.assert_array_equal(motion_tells(circles, replay), np.maximum(ratio, 1 / ratio) >= TELLS)
+    np.testing.assert_array_equal(motion_tells(circles, replay)[[0, 1, 2, 3, 6, 7]], [True] * 3 + [False] * 3)
+    assert not motion_tells(circles[1:], replay).any()
+    one = Replay(camera, {**composed()["world"], "rolling_frictions": [0.01]}, 30)
+    assert not motion_tells(circles, one).any()
 
 
 def test_the_size_and_the_colour_pick_the_material(world):
