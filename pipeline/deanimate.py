@@ -309,16 +309,18 @@ class Deanimator:
         return self.probabilities(self.cnn_inputs(frames, forward, circles))
 
     def label(self, probs: np.ndarray, circles: np.ndarray, colours: np.ndarray,
-              first: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+              first: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """The estimator's labels (N,) and their probabilities (N, labels) from the CNN's probabilities, the
         buffer circles (q, N, 3) and the colours (N, 3): the thesis's takes the CNN's; ours weighs each label
         by how well its intrinsics explain the motion, the size and the colour (pipeline.evidence), the motion
-        since the launch too where `first` (as in `predict`) says when that was."""
+        since the launch too where `first` (as in `predict`) says when that was. Third, ours' `motion_tells` of
+        that motion (N,), which the report splits the labels by (the thesis's: None)."""
         if self.parts["labels"] == "cnn":
-            return probs.argmax(1), probs
+            return probs.argmax(1), probs, None
         launched = None if first is None else first + len(circles) - 1  # frames from the launch to t+q
-        weights = probs * label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera, launched)
-        return weights.argmax(1), weights / np.maximum(weights.sum(1, keepdims=True), 1e-300)
+        motion, appearance = label_evidence(circles, colours, self.meta["labels"], self.replay, self.camera, launched)
+        weights = probs * (motion * appearance)  # each label's likelihood weighs the CNN
+        return weights.argmax(1), weights / np.maximum(weights.sum(1, keepdims=True), 1e-300), motion_tells(motion)
 
     def launch_velocity(self, circles: np.ndarray, velocity_px: np.ndarray, first: int | None,
                         posterior: np.ndarray) -> np.ndarray:
@@ -826,7 +828,7 @@ class Deanimator:
             ratio, shading = self.calibration
             circles = np.concatenate([circles[..., :2], circles[..., 2:] / ratio], axis=-1)
             colours = np.clip(colours / shading, 0.0, 1.0)
-        cnn_labels, (labels, posterior) = probs.argmax(1), self.label(probs, circles, colours, first)
+        cnn_labels, (labels, posterior, told) = probs.argmax(1), self.label(probs, circles, colours, first)
         timings["cnn"] = time.perf_counter() - began
 
         began = time.perf_counter()
@@ -846,10 +848,7 @@ class Deanimator:
         else:
             states, _ = self.rollout(balls, positions, velocities, spins, steps)
         timings["physics"] = time.perf_counter() - began
-        elapsed = time.perf_counter() - start
-        # not a part of the method (outside its time): what the report splits the labels by, on what they read
-        told = None if self.parts["labels"] == "cnn" else motion_tells(
-            circles, self.replay, None if first is None else first + len(circles) - 1)
         circles = np.concatenate([circles[:-1], last[None]])
         return Prediction(circles, colours, velocity_px, labels, cnn_labels, posterior, balls, states, told,
-                          {k: timings[k] for k in ("flow", "detection", "cnn", "physics")}, elapsed)
+                          {k: timings[k] for k in ("flow", "detection", "cnn", "physics")},
+                          time.perf_counter() - start)

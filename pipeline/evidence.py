@@ -128,16 +128,16 @@ def friction_columns(labels: list[dict], replay) -> list[int]:
     return [index[float(row["rolling_friction"])] for row in labels]
 
 
-def motion_tells(circles: np.ndarray, replay, launched: float | None = None) -> np.ndarray:
-    """(N,) whether the buffer's motion (circles (q, N, 3)) tells the rolling frictions apart (TELLS): a sphere
-    that slides through the buffer, or collides in it, decelerates alike under every one, and then the CNN alone
-    decides its friction."""
-    like = friction_likelihood(circles, replay, launched)
-    return like.max(axis=1) >= TELLS * like.min(axis=1)
+def motion_tells(motion: np.ndarray) -> np.ndarray:
+    """(N,) whether the motion's likelihood (N, labels or frictions) tells the rolling frictions apart (TELLS):
+    a sphere that slides through the buffer, or collides in it, decelerates alike under every one, and then the
+    CNN alone decides its friction."""
+    return motion.max(axis=1) >= TELLS * motion.min(axis=1)
 
 
 def label_evidence(circles: np.ndarray, colours: np.ndarray, labels: list[dict], replay, camera,
-                   launched: float | None = None) -> np.ndarray:
-    """(N, labels): the motion's, the size's and the colour's likelihood of each label."""
-    return (friction_likelihood(circles, replay, launched)[:, friction_columns(labels, replay)]
-            * appearance_likelihood(circles, colours, labels, camera))
+                   launched: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(motion, appearance), each (N, labels): the motion's likelihood of each label, and the size's and the
+    colour's; a label's likelihood is their product."""
+    return (friction_likelihood(circles, replay, launched)[:, friction_columns(labels, replay)],
+            appearance_likelihood(circles, colours, labels, camera))

@@ -693,8 +693,8 @@ def test_the_true_label_reference_rolls_the_estimators_state_on_with_the_true_la
     label = d.label
 
     def one_up(*args, **kwargs):
-        labels, probs = label(*args, **kwargs)
-        return (labels + 1) % 3, probs
+        labels, probs, told = label(*args, **kwargs)
+        return (labels + 1) % 3, probs, told
 
     monkeypatch.setattr(d, "label", one_up)
     wrong = {"ours": Score(20)}

@@ -59,11 +59,11 @@ def test_the_motion_reads_rolling_stopping_rest_and_collision(world):
     np.testing.assert_array_equal(friction_likelihood(circles[1:], replay), np.ones((9, 2)))  # two frames: nothing
     # where the motion tells the frictions apart (what the report splits the labels by): the rolling and the rest,
     # not the collision, the slide or the turn aside, nor a buffer of two frames, nor a world of one friction
-    np.testing.assert_array_equal(motion_tells(circles, replay), np.maximum(ratio, 1 / ratio) >= TELLS)
-    np.testing.assert_array_equal(motion_tells(circles, replay)[[0, 1, 2, 3, 6, 7]], [True] * 3 + [False] * 3)
-    assert not motion_tells(circles[1:], replay).any()
+    np.testing.assert_array_equal(motion_tells(like), np.maximum(ratio, 1 / ratio) >= TELLS)
+    np.testing.assert_array_equal(motion_tells(like)[[0, 1, 2, 3, 6, 7]], [True] * 3 + [False] * 3)
+    assert not motion_tells(friction_likelihood(circles[1:], replay)).any()
     one = Replay(camera, {**composed()["world"], "rolling_frictions": [0.01]}, 30)
-    assert not motion_tells(circles, one).any()
+    assert not motion_tells(friction_likelihood(circles, one)).any()
 
 
 def test_the_size_and_the_colour_pick_the_material(world):
@@ -108,8 +108,8 @@ def test_label_evidence_maps_labels_to_their_friction(world):
     r_px = float(camera.sphere_radius_px(labels[1]["radius"]))
     high = replay.rolling_decelerations(np.array([r_px]))[0, 1]
     circles = buffers(np.stack([60 + 6.0 * t * [1, 0] - 0.5 * high * t**2 * [1, 0]], axis=1), r_px)
-    like = label_evidence(circles, 0.8 * np.array([labels[0]["color"]]), labels, replay, camera)[0]
+    like = np.prod(label_evidence(circles, 0.8 * np.array([labels[0]["color"]]), labels, replay, camera), axis=0)[0]
     assert like.argmax() == 4  # radius 0.07 and the high friction
     unsorted = Replay(camera, {**params["world"], "rolling_frictions": [0.01, 0.0001]}, 30)
-    np.testing.assert_allclose(label_evidence(circles, 0.8 * np.array([labels[0]["color"]]), labels, unsorted,
-                                              camera)[0], like)
+    np.testing.assert_allclose(np.prod(label_evidence(circles, 0.8 * np.array([labels[0]["color"]]), labels,
+                                                      unsorted, camera), axis=0)[0], like)
