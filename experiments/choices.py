@@ -539,6 +539,14 @@ def replay_fit(params: dict, settings) -> dict:
     return module_constant(params, settings, "pipeline.deanimate", "REPLAY_FIT", REPLAY_FITS, _spin_and_steps)
 
 
+def replay_height(params: dict, settings) -> dict:
+    """Ours with each `pipeline.deanimate.REPLAY_HEIGHT` (the height at t+q of a sphere whose velocity a replay
+    gives: the replay's, or on the floor): the spin errors at t+q and the position errors, each setting."""
+    from pipeline.deanimate import REPLAY_HEIGHTS
+
+    return module_constant(params, settings, "pipeline.deanimate", "REPLAY_HEIGHT", REPLAY_HEIGHTS, _spin_and_steps)
+
+
 def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
     """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
     not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
@@ -587,6 +595,7 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
         "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision, "early_bounce": early_bounce,
         "launch_velocity": launch_velocity, "bounce_spin": bounce_spin, "replay_fit": replay_fit,
+        "replay_height": replay_height,
         "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
         "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)},
         "spynet_levels": lambda params, settings: {"settings": spynet_levels(params, settings)}}

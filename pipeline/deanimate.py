@@ -116,10 +116,13 @@ LAUNCH_AGREEMENT = 3 * ACCEL_SD
 # The spin about the vertical that a sphere carried through a wall bounce in the buffer's last frame (the one-frame
 # replay) has before it, which no frame shows and the launch puts at zero: "fitted", the one that lands it where it
 # was seen along the wall (`Deanimator.fit_wall_spin`: the wall's friction turns it into velocity along the wall);
-# "none", the launch's. On val "fitted" lowers the step-1 error, every setting together, by 0.004 [0.000, 0.011] px
-# and the step-20 error by 0.12 [-0.02, 0.32] px, across zero, so the rule keeps "none" (experiments/choices.json,
-# "bounce_spin").
-BOUNCE_SPINS = ("fitted", "none")
+# "none", the launch's; "before", fitted before the replay is checked against the centre seen, so that a sphere
+# whose spin alone puts it off that centre is carried too. On val "fitted" lowers the step-1 error, every setting
+# together, by 0.004 [0.000, 0.011] px and the step-20 error by 0.12 [-0.02, 0.32] px, across zero; "before" is
+# "fitted" but in one mass_friction window, where the sphere it carries leaves `fit_through` one fewer to fit
+# (step 1 0.001 [-0.008, 0.010], step 20 0.08 [-0.08, 0.29] px lower than "none"); so the rule keeps "none"
+# (experiments/choices.json, "bounce_spin").
+BOUNCE_SPINS = ("fitted", "before", "none")
 BOUNCE_SPIN = "none"
 # The velocity at t+q-1 that the one-frame replay carries a sphere through a collision in the last frame from:
 # "fitted", the one nearest the buffer's that lands it on the centre seen at t+q (`Deanimator.fit_replay`: where
@@ -128,6 +131,15 @@ BOUNCE_SPIN = "none"
 REPLAY_FITS = ("fitted", "none")
 REPLAY_FIT = "none"
 REPLAY_ITERATIONS = 4
+# The height at t+q of a sphere whose velocity there a replay gives (through a collision in the buffer, or a wall
+# bounce `fit_bounces` fits): a wall bounce with spin can lift a sphere off the floor for a few frames, which a
+# top view barely shows, and the replay carries that hop with it (its vertical velocity too). "replay": the
+# replay's height, the seen centre back-projected onto it; "ground": on the floor, with the replay's vertical
+# velocity. On val "replay" lowers the step-1 error, every setting together, by 0.006 [-0.001, 0.013] px and the
+# step-20 error by 0.06 [-0.02, 0.20] px, both across zero, so the rule keeps "ground" (experiments/choices.json,
+# "replay_height").
+REPLAY_HEIGHTS = ("replay", "ground")
+REPLAY_HEIGHT = "ground"
 
 
 def bounce_start(tau: float, launched: float, least: int = 1) -> int | None:
@@ -251,7 +263,8 @@ def check_choices() -> None:
                                  ("WALL_OR_COLLISION", WALL_OR_COLLISION, WALL_OR_COLLISIONS),
                                  ("EARLY_BOUNCE", EARLY_BOUNCE, EARLY_BOUNCES),
                                  ("LAUNCH_VELOCITY", LAUNCH_VELOCITY, LAUNCH_VELOCITIES),
-                                 ("BOUNCE_SPIN", BOUNCE_SPIN, BOUNCE_SPINS), ("REPLAY_FIT", REPLAY_FIT, REPLAY_FITS)):
+                                 ("BOUNCE_SPIN", BOUNCE_SPIN, BOUNCE_SPINS), ("REPLAY_FIT", REPLAY_FIT, REPLAY_FITS),
+                                 ("REPLAY_HEIGHT", REPLAY_HEIGHT, REPLAY_HEIGHTS)):
         if value not in choices:
             raise ValueError(f"pipeline.deanimate.{name}: {value!r}; expected one of {', '.join(choices)}")
 
@@ -361,24 +374,26 @@ class Deanimator:
 
     def motion(self, circles: np.ndarray, balls: list[Ball], velocities: np.ndarray, first: int | None,
                posterior: np.ndarray | None = None):
-        """(velocities, spins), each (N, 3), at t+q. The thesis's: the velocities given and the rolling spin.
+        """(velocities, spins), each (N, 3), and the centres' heights (N,) m at t+q (the radius, on the floor,
+        but where REPLAY_HEIGHT takes a replay's). The thesis's: the velocities given and the rolling spin.
         Ours: `launch_spin` (the rolling spin where the launch is unknown, `first` None), but the rolling spin
         where the buffer shows rolling already; and for a sphere whose buffer shows a collision in its last
         frame (the second difference beyond what friction makes, `Replay.collision`; the replayed centre within
         REPLAY_AGREEMENT of the seen one), the velocity and spin that a frame of PyBullet from t+q-1 carries
         through it, with the labels' masses (a wall reverses the velocity, not the spin; BOUNCE_SPIN "fitted": with
-        the spin about the vertical before a wall that `fit_wall_spin` finds; REPLAY_FIT "fitted": from the
-        velocity that `fit_replay` finds); for one whose collision
-        came a frame earlier, the state that `fit_through` finds (or `fit_bounces`' where it lands nearer,
-        WALL_OR_COLLISION); for one leaving a wall it hit before the buffer, the spin (and where it lands on the
-        buffer, the velocity) that `fit_bounces` finds. The val numbers of each (`spin`, `bounce_frames`,
+        the spin about the vertical before a wall that `fit_wall_spin` finds, "before": found before that check;
+        REPLAY_FIT "fitted": from the velocity that `fit_replay` finds); for one whose collision came a frame
+        earlier, the state that `fit_through` finds (or `fit_bounces`' where it lands nearer, WALL_OR_COLLISION);
+        for one leaving a wall it hit before the buffer, the spin (and where it lands on the buffer, the velocity)
+        that `fit_bounces` finds. The val numbers of each (`spin`, `bounce_frames`,
         `bounce_iterations`, `wall_or_collision`) are in experiments/choices.json.
         posterior (N, labels): the labels' (SPIN_BRAKING "posterior": the launch spin's braking by rolling
         friction is its expectation under it, so an uncertain label brakes a spin by less than the whole of
         either friction); None: the balls' own frictions."""
         radii = np.array([b.radius for b in balls])
+        heights = radii.copy()
         if self.parts["spin"] == "rolling" or not len(balls):
-            return velocities, rolling_spin(velocities, radii)
+            return velocities, rolling_spin(velocities, radii), heights
         q, sliding = len(circles), float(self.world["lateral_friction"]) * float(self.world["gravity"])
         last = np.inf if first is None else (first + q - 1) / self.fps  # seconds since the launch at t+q
         if SPIN_BRAKING == "posterior" and posterior is not None:
@@ -388,7 +403,7 @@ class Deanimator:
         braking = frictions * float(self.world["gravity"]) / radii
         spins = launch_spin(velocities, radii, last, sliding, braking)
         if q < 3:
-            return velocities, spins
+            return velocities, spins, heights
         centres, size = circles[..., :2], buffer_motion(circles[..., :2]).size[:, 0]
         seen_rolling = self.replay.rolling(size, self.replay.rolling_decelerations(circles[-1, :, 2]))
         spins[seen_rolling] = rolling_spin(velocities, radii)[seen_rolling]
@@ -406,6 +421,8 @@ class Deanimator:
             start, start_spins = cam.sphere_centre(before, radii), launch_spin(v, radii, last - 1 / self.fps,
                                                                                sliding, braking)
             states, _ = self.rollout(balls, start, v, start_spins, 1)
+            if BOUNCE_SPIN == "before":
+                states = self.fit_wall_spin(states, balls, start, v, start_spins, centres[-1], collided)
             carried = collided & (np.abs(cam.project(states[1, :, 0:3]) - centres[-1]).sum(axis=1) <= REPLAY_AGREEMENT)
             if REPLAY_FIT == "fitted" and carried.any():
                 states, v = self.fit_replay(balls, start, v, centres[-1], carried, last - 1 / self.fps, sliding,
@@ -415,25 +432,30 @@ class Deanimator:
                 states = self.fit_wall_spin(states, balls, start, v, start_spins, centres[-1], carried)
             velocities = np.where(carried[:, None], states[1, :, 7:10], velocities)
             spins[carried] = states[1, carried, 10:13]
+            heights[carried] = states[1, carried, 2]
             earlier = collided & ~carried  # a collision between t+q-2 and t+q-1 (or one the replay missed)
             if earlier.any() and THROUGH != "none":
-                v, s, landed, agreed, through = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps,
-                                                                 sliding, braking)
+                end, landed, agreed, through = self.fit_through(centres[-3:], balls, earlier, last - 2 / self.fps,
+                                                                sliding, braking)
                 taken = {"state": landed, "agreed": agreed, "spin": np.zeros_like(landed)}[THROUGH]
-                velocities = np.where(taken[:, None], v, velocities)
-                spins[landed] = s[landed]
+                velocities = np.where(taken[:, None], end[:, 7:10], velocities)
+                spins[landed] = end[landed, 10:13]
+                heights[taken] = end[taken, 2]
         bounced = np.zeros(len(balls), bool)
         if BOUNCE_FRAMES:
             refit = ~carried if WALL_OR_COLLISION == "nearer" else ~collided
-            v, s, bounced, on_centres, residual = self.fit_bounces(centres[-3:], balls, velocities, refit, last,
-                                                                   sliding, braking)
+            v, s, z, bounced, on_centres, residual = self.fit_bounces(centres[-3:], balls, velocities, refit, last,
+                                                                      sliding, braking)
             bounced &= ~collided | (on_centres & (residual < through))
             velocities = np.where(bounced[:, None], v, velocities)
             spins[bounced] = s[bounced]
+            heights[bounced & on_centres] = z[bounced & on_centres]
         if WALL_SPIN == "replay":
             z, off = self.wall_spins(centres[-1], balls, velocities, ~collided & ~bounced, last, sliding, braking)
             spins[off, 2] = z[off]
-        return velocities, spins
+        if REPLAY_HEIGHT == "ground":
+            heights = radii
+        return velocities, spins, heights
 
     def fit_wall_spin(self, states, balls, positions, velocities, spins, seen: np.ndarray, which: np.ndarray,
                       step: float = 10.0):
@@ -597,12 +619,14 @@ class Deanimator:
         in a physics step the contact falls, its spin much less (starts 2 mm apart in a test: velocities after
         it up to 35% apart, spins 3%): the fit's spin
         is taken wherever it bounces off that wall, its velocity only where it lands within REPLAY_AGREEMENT of
-        every centre. Returns the velocities and spins (N, 3) at the last frame, which spheres bounced, which of
-        them landed and their L1 residuals (pixels, inf where none bounced) at the last two centres."""
+        every centre. Returns the velocities and spins (N, 3) and the heights (N,) at the last frame, which
+        spheres bounced, which of them landed and their L1 residuals (pixels, inf where none bounced) at the last
+        two centres."""
         cam, fps, w = self.camera, self.fps, self.world
         radii = np.array([b.radius for b in balls])
         e = float(w["restitution"])
         out_v, out_s, ok = velocities.copy(), np.zeros((len(balls), 3)), np.zeros(len(balls), bool)
+        out_z = radii.copy()
         landed, residual = np.zeros(len(balls), bool), np.full(len(balls), np.inf)
         at = cam.sphere_centre(centres[-1], radii)
         fits = []  # (sphere, frames back, wall axis, start guesses: position and velocity (4,))
@@ -621,7 +645,7 @@ class Deanimator:
                 guesses.append(np.r_[(contact - before * (m - tau) / fps)[:2], before[:2]])
             fits.append((i, m, axis, guesses))
         if not fits:
-            return out_v, out_s, ok, landed, residual
+            return out_v, out_s, out_z, ok, landed, residual
         seen = [centres[:, i].ravel() for i, _, _, _ in fits]
         frames = max(m for _, m, _, _ in fits)
         per = 5  # a fit's spheres in the world: its two guesses, or x and its four forward differences
@@ -670,17 +694,17 @@ class Deanimator:
             off = np.abs(cost(states, f)).reshape(3, 2).sum(axis=1)  # per centre
             residual[i], landed[i] = off[1:].sum(), off.max() <= REPLAY_AGREEMENT
             if landed[i]:
-                out_v[i] = states[m, 7:10]
-        return out_v, out_s, ok, landed, residual
+                out_v[i], out_z[i] = states[m, 7:10], states[m, 2]
+        return out_v, out_s, out_z, ok, landed, residual
 
     def fit_through(self, centres: np.ndarray, balls, which: np.ndarray, elapsed: float, sliding: float,
                     braking: np.ndarray, iterations=6):
         """For spheres `which` that collided between the first two of the three frames `centres` (3, N, 2), whose
         velocity before it no frame shows: the velocities at the first frame that, played two frames in PyBullet
         (launch spins; the others at their own velocities), land on the other two (Gauss-Newton on forward
-        differences, from the velocity after and its reflections off either wall). Returns the velocities and
-        spins (N, 3) at the last frame, which spheres' fits landed within REPLAY_AGREEMENT there, which within
-        it at both frames, and their L1 residuals over both (pixels, inf for the others)."""
+        differences, from the velocity after and its reflections off either wall). Returns the world states
+        (N, 13) at the last frame, which spheres' fits landed within REPLAY_AGREEMENT there, which within it at
+        both frames, and their L1 residuals over both (pixels, inf for the others)."""
         cam, fps = self.camera, self.fps
         radii = np.array([b.radius for b in balls])
         c1, c2, c3 = centres
@@ -717,7 +741,7 @@ class Deanimator:
         ok, both, residual = np.zeros(len(balls), bool), np.zeros(len(balls), bool), np.full(len(balls), np.inf)
         ok[idx], both[idx] = off[:, 1] <= REPLAY_AGREEMENT, (off <= REPLAY_AGREEMENT).all(axis=1)
         residual[idx] = off.sum(axis=1)
-        return end[:, 7:10], end[:, 10:13], ok, both, residual
+        return end, ok, both, residual
 
     def decide(self, balls, posterior: np.ndarray, positions, velocities, spins, steps: int):
         """(balls, states): of the rollouts under the CANDIDATES most likely label assignments (each sphere's
@@ -839,10 +863,10 @@ class Deanimator:
         if self.replay is not None and self.parts["velocity"] == "buffer":  # ours
             velocity_px = self.launch_velocity(circles, velocity_px, first, posterior)
         radii = self.camera.sphere_radius_m(last[:, 2])
-        positions = self.camera.sphere_centre(last[:, :2], radii)
         velocities = self.camera.velocity_to_world(last[:, :2], velocity_px, radii, self.fps)
         balls = self.balls(labels, radii, colours)
-        velocities, spins = self.motion(circles, balls, velocities, first, posterior)
+        velocities, spins, heights = self.motion(circles, balls, velocities, first, posterior)
+        positions = self.camera.backproject(last[:, :2], heights)  # on the floor, or where a replay lifted it
         if self.parts["decision"] == "expected":
             balls, states = self.decide(balls, posterior, positions, velocities, spins, steps)
         else:

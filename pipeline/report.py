@@ -12,8 +12,8 @@ import numpy as np
 
 from pipeline.cnn_inputs import INPUTS, MAIN_INPUT
 from pipeline.deanimate import (BOUNCE_FRAMES, BOUNCE_ITERATIONS, BOUNCE_SPIN, EARLY_BOUNCE, ESTIMATORS,
-                                LAUNCH_VELOCITY, REPLAY_FIT, REPLAY_START, SPIN_BRAKING, THROUGH, WALL_ITERATIONS,
-                                WALL_OR_COLLISION, WALL_SPIN)
+                                LAUNCH_VELOCITY, REPLAY_FIT, REPLAY_HEIGHT, REPLAY_START, SPIN_BRAKING, THROUGH,
+                                WALL_ITERATIONS, WALL_OR_COLLISION, WALL_SPIN)
 from pipeline.evaluation import BOUND_REFERENCE, REPORT_STEPS
 from pipeline.evidence import ACCEL_SD, CHROMA_SD, LAUNCH_SHARE, OTHER, RADIUS_SD, SLIPPING
 from pipeline.motion import SLIDING_BAND
@@ -674,6 +674,8 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
              ("bounce_spin", f"`BOUNCE_SPIN` {BOUNCE_SPIN} (pipeline/deanimate.py", "",
               (("spin_error_vertical", "vertical spin error at t+q (rad/s)", 3), P1, P20)),
              ("replay_fit", f"`REPLAY_FIT` {REPLAY_FIT} (pipeline/deanimate.py", "", (P1, P20)),
+             ("replay_height", f"`REPLAY_HEIGHT` {REPLAY_HEIGHT} (pipeline/deanimate.py", "",
+              (P1, ("velocity_1", "velocity error at step 1 (px/frame)", 3), P20)),
              ("launch_share", f"`LAUNCH_SHARE` {LAUNCH_SHARE} (pipeline/evidence.py", "share",
               (("label_accuracy", "label accuracy", 3), P20)))
     for entry, constant, unit, keys in swept:  # a module constant's val sweep (experiments.choices.module_constant)

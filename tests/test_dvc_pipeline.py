@@ -251,7 +251,7 @@ def test_the_choices_experiment_measures_on_val(repo):
         from pipeline.deanimate import PARTS
         sweeps = ("sliding_band", "accel_sd", "bounce_frames", "bounce_iterations", "spin_braking", "through",
                   "replay_start", "launch_share", "wall_spin", "wall_iterations", "wall_or_collision", "early_bounce",
-                  "launch_velocity", "bounce_spin", "replay_fit")
+                  "launch_velocity", "bounce_spin", "replay_fit", "replay_height")
         for entry in sweeps:
             values = set(next(iter(out[entry]["settings"].values())))
             assert set(out[entry]["paired"]) < values and len(out[entry]["paired"]) == len(values) - 1, entry
@@ -272,8 +272,9 @@ def test_the_choices_experiment_measures_on_val(repo):
                                 .read_text())["position.20"]["common"]["spheres"] for s in settings)
         assert ablated["thesis"]["spheres"] == common
         # so do the other module constants' sweeps at their configured values
-        from pipeline.deanimate import (BOUNCE_SPIN, EARLY_BOUNCE, LAUNCH_VELOCITY, REPLAY_FIT, REPLAY_START,
-                                        SPIN_BRAKING, THROUGH, WALL_ITERATIONS, WALL_OR_COLLISION, WALL_SPIN)
+        from pipeline.deanimate import (BOUNCE_SPIN, EARLY_BOUNCE, LAUNCH_VELOCITY, REPLAY_FIT, REPLAY_HEIGHT,
+                                        REPLAY_START, SPIN_BRAKING, THROUGH, WALL_ITERATIONS, WALL_OR_COLLISION,
+                                        WALL_SPIN)
         from pipeline.evidence import LAUNCH_SHARE
         for s in settings:
             ours = out["ablation"]["settings"][s]["ours"]["position_20"]
@@ -281,7 +282,8 @@ def test_the_choices_experiment_measures_on_val(repo):
                                  ("launch_share", LAUNCH_SHARE), ("wall_spin", WALL_SPIN),
                                  ("wall_iterations", WALL_ITERATIONS), ("wall_or_collision", WALL_OR_COLLISION),
                                  ("early_bounce", EARLY_BOUNCE), ("launch_velocity", LAUNCH_VELOCITY),
-                                 ("bounce_spin", BOUNCE_SPIN), ("replay_fit", REPLAY_FIT)):
+                                 ("bounce_spin", BOUNCE_SPIN), ("replay_fit", REPLAY_FIT),
+                                 ("replay_height", REPLAY_HEIGHT)):
                 assert np.isclose(out[entry]["settings"][s][str(value)]["position_20"], ours, rtol=1e-9), entry
             assert 0 <= out["evidence"][s]["launch_share"] <= 1
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):

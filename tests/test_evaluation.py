@@ -397,7 +397,7 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
 
     def spin_error(estimator):
         d = Deanimator(model, meta, params, cam, 30, "farneback", estimator)
-        velocity, spins = d.motion(circles, [ball], seen.copy(), first)
+        velocity, spins, _ = d.motion(circles, [ball], seen.copy(), first)
         if estimator == "ours":
             assert np.abs(velocity[0, :2] - truth[7:9]).max() < 0.05 * v0, (velocity, truth[7:10])
         return np.abs(spins[0, :2] - truth[10:12]).max()
@@ -410,12 +410,15 @@ def test_ours_carries_the_spin_through_a_wall_bounce_in_the_buffer(tmp_path, mon
         assert spin_error("ours") > size, truth[10:13]
 
 
-@pytest.mark.parametrize("wz", [-12.0, 0.0, 8.0])
+@pytest.mark.parametrize("wz", [-20.0, -12.0, 0.0, 8.0, 20.0])
 def test_ours_fits_the_spin_about_the_vertical_before_a_bounce_in_the_last_frame(tmp_path, monkeypatch, wz):
     """A sphere rolling at an angle into a wall with a spin about the vertical (which an earlier bounce leaves and
     no frame shows) bounces in the buffer's last frame: the wall's friction turns that spin into velocity along
     the wall. With `BOUNCE_SPIN` fitted, ours' velocity along the wall at t+q is PyBullet's to 0.005 m/s and its
-    spin about the vertical to 0.05 rad/s; the launch's (none) is off by more than 0.1 m/s wherever wz is not 0."""
+    spin about the vertical to 0.05 rad/s; the launch's (none) is off by more than 0.1 m/s wherever wz is not 0.
+    At 20 rad/s (18.7 at the wall) the replay with the launch's spin lands the sphere more than REPLAY_AGREEMENT
+    off along the wall, so it is not carried and "fitted" changes nothing (its velocity at least 10 times as far
+    off: 0.80 and 0.06 m/s); "before", which fits the spin before that check, is as close as "fitted" is below."""
     params = composed()
     r = float(params["world"]["radii"][1])
     states, ball, cam = sliding_sphere(params, 1.2, 12, x0=0.1, y0=-0.1, vy=0.6, spin=[[-0.6 / r, 1.2 / r, wz]])
@@ -425,13 +428,49 @@ def test_ours_fits_the_spin_about_the_vertical_before_a_bounce_in_the_last_frame
     circles = buffer_circles(cam, states, t, q, r)
     model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
     errors = {}
-    for choice in ("fitted", "none"):
+    for choice in ("fitted", "before", "none"):
         monkeypatch.setattr("pipeline.deanimate.BOUNCE_SPIN", choice)
-        velocity, spins = Deanimator(model, meta, params, cam, 30, "farneback", "ours").motion(
-            circles, [ball], truth[None, 7:10].copy(), 40)
+        velocity, spins, _ = Deanimator(model, meta, params, cam, 30, "farneback", "ours").motion(
+            circles, [ball], np.zeros((1, 3)), 40)  # the buffer's velocity: the replay's alone
         errors[choice] = abs(velocity[0, 1] - truth[8]), abs(spins[0, 2] - truth[12])
-    assert errors["fitted"][0] < 0.005 and errors["fitted"][1] < 0.05, errors
+    assert errors["before"][0] < 0.005 and errors["before"][1] < 0.05, errors
+    if abs(wz) > 15:
+        assert errors["fitted"][0] > 10 * errors["before"][0], errors
+        return
+    assert errors["fitted"] == errors["before"], errors
     assert errors["none"][0] > 0.1 if wz else errors["none"] == errors["fitted"], errors
+
+
+@pytest.mark.parametrize("launch, frames_before", [("still", 1), ("still", 2), ("rolling", 1), ("rolling", 2)])
+def test_ours_keeps_the_height_of_a_hop_the_replay_carries(tmp_path, monkeypatch, launch, frames_before):
+    """A sphere bounces off a wall `frames_before` frames before t+q (as in the test of the spin through a wall
+    bounce) and the wall's friction lifts it 4-16 mm off the floor: the replay through the bounce carries that hop.
+    With `REPLAY_HEIGHT` "replay" ours' centre at t+q is at PyBullet's height to 0.5 mm and its rollout two frames
+    on lands within 0.2 px of PyBullet's; "ground" puts it on the floor with the replay's vertical velocity, and
+    two frames on it is at least 0.1 px further off (0.29-2.08 px here)."""
+    params = composed()
+    r = float(params["world"]["radii"][1])
+    v0, x0, spin = (1.5, 0.2, [[0.0, 1.5 / r, 0.0]]) if launch == "rolling" else (3.0, 0.0, None)
+    states, ball, cam = sliding_sphere(params, v0, 12, x0=x0, spin=spin)
+    bounce = int(np.argmax(np.diff(states[:, 7]) < -v0 / 2))
+    q = 3
+    t = bounce - q + frames_before
+    first = 40 if launch == "rolling" else t + 1
+    truth = states[t + q]
+    assert truth[2] - r > 0.004  # in the air at t+q
+    circles = buffer_circles(cam, states, t, q, r)
+    model, meta = load_checkpoint(checkpoint(tmp_path), "mass", "buffer_flow")
+    errors = {}
+    for choice in ("replay", "ground"):
+        monkeypatch.setattr("pipeline.deanimate.REPLAY_HEIGHT", choice)
+        d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
+        velocity, spins, heights = d.motion(circles, [ball], truth[None, 7:10].copy(), first)
+        rolled, _ = d.rollout([ball], cam.backproject(circles[-1, :, :2], heights), velocity, spins, 2)
+        errors[choice] = abs(heights[0] - truth[2]), np.abs(cam.project(rolled[2, 0, 0:3])
+                                                            - cam.project(states[t + q + 2, 0:3])).sum()
+    assert errors["replay"][0] < 5e-4 and errors["replay"][1] < 0.2, errors
+    assert errors["ground"][0] == pytest.approx(truth[2] - r), errors
+    assert errors["ground"][1] > errors["replay"][1] + 0.1, errors
 
 
 @pytest.mark.parametrize("off", [[0.2, 0.0], [-0.2, 0.1], [0.0, 0.2]])
@@ -467,7 +506,7 @@ def test_the_replay_through_a_collision_in_the_last_frame_fits_its_start_to_the_
         monkeypatch.setattr("pipeline.deanimate.REPLAY_FIT", choice)
         d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
         d.replay.radii_px = circles[-1, :, 2]
-        velocity, _ = d.motion(circles, balls, np.zeros((2, 3)), None)  # the buffer's velocity: the replay's alone
+        velocity, _, _ = d.motion(circles, balls, np.zeros((2, 3)), None)  # the buffer's velocity: the replay's alone
         errors[choice] = np.abs(velocity[:, :2] - truth[:, 7:9]).max()
     assert errors["none"] < 0.05 and errors["fitted"] < 0.75 * errors["none"], errors
 
@@ -507,7 +546,7 @@ def test_a_collision_the_replay_does_not_carry_is_also_fitted_as_a_bounce(tmp_pa
         d.replay.radii_px = circles[-1, :, 2]
         seen = cam.velocity_to_world(circles[-1, :, :2], our_velocity(circles[..., :2], d.replay), np.array([r]), 30)
         assert seen[0, 0] < 0  # the buffer shows the sphere leaving the wall
-        velocity, spins = d.motion(circles, [ball], seen, 40)
+        velocity, spins, _ = d.motion(circles, [ball], seen, 40)
         return np.abs(velocity[0, :2] - truth[7:9]).max() / v0, np.abs(spins[0, :2] - truth[10:12]).max()
 
     velocity, spin = errors()
@@ -669,7 +708,7 @@ def test_the_replay_starts_from_the_velocity_at_the_frame_before(tmp_path, monke
     for start in ("decelerated", "mean"):
         monkeypatch.setattr("pipeline.deanimate.REPLAY_START", start)
         d = Deanimator(model, meta, params, cam, 30, "farneback", "ours")
-        velocity, _ = d.motion(circles, [ball], states[t + q][None, 7:10].copy(), t + 1)
+        velocity, _, _ = d.motion(circles, [ball], states[t + q][None, 7:10].copy(), t + 1)
         error[start] = np.abs(velocity[0, :2] - states[t + q, 7:9]).max() / 3.0
     assert error["decelerated"] < 0.005 and error["mean"] > 0.015, error
 
