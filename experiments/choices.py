@@ -398,28 +398,41 @@ def module_constant(params: dict, settings, module: str, name: str, values, row)
     """Ours on the val windows (farneback) with each value of a module constant (set in this process, where the
     simulations are scored: one worker): {"settings": {setting: {value: row(ours' metrics)}}, "paired": each value
     against the configured one (`paired`)}."""
+    return module_variants(params, settings, module, {str(v): {name: v} for v in values}, name, row)
+
+
+def module_variants(params: dict, settings, module: str, variants: dict, name: str, row) -> dict:
+    """`module_constant` for variants that each set several of a module's constants ({label: {constant: value}}),
+    the configured one the variant that sets them as they are (none of them: "configured"); `name` seeds the
+    bootstrap."""
     import importlib
 
     import stages.evaluate
     from stages.evaluate import evaluate_split
 
     mod = importlib.import_module(module)
-    out, chosen, pooled = {}, getattr(mod, name), {}
+    names = {n for assigned in variants.values() for n in assigned}
+    chosen = {n: getattr(mod, n) for n in names}
+    configured = next((label for label, assigned in variants.items() if {**chosen, **assigned} == chosen),
+                      "configured")
+    out, pooled = {}, {}
     p = copy.deepcopy(params)
     p["parallel"]["n_jobs"] = 1
     try:
-        for value in values:
-            setattr(mod, name, value)
+        for label, assigned in variants.items():
+            for n in names:
+                setattr(mod, n, assigned.get(n, chosen[n]))
             stages.evaluate._DEANIMATORS.clear()  # a Replay holds SLIDING_BAND
             for setting in settings:
                 scores, _, mm, terms = evaluate_split(p, setting, "farneback", MAIN_INPUT, SPLIT, progress=False,
                                                       estimators=OURS)
-                out.setdefault(setting, {})[str(value)] = row(scores["ours"].metrics(mm))
-                pooled.setdefault(str(value), []).extend(terms["ours"])
+                out.setdefault(setting, {})[label] = row(scores["ours"].metrics(mm))
+                pooled.setdefault(label, []).extend(terms["ours"])
     finally:
-        setattr(mod, name, chosen)
+        for n, v in chosen.items():
+            setattr(mod, n, v)
         stages.evaluate._DEANIMATORS.clear()
-    return {"settings": out, "paired": paired(pooled, str(chosen), params, name)}
+    return {"settings": out, "paired": paired(pooled, configured, params, name)}
 
 
 def _steps(m: dict) -> dict:
@@ -547,6 +560,19 @@ def replay_height(params: dict, settings) -> dict:
     return module_constant(params, settings, "pipeline.deanimate", "REPLAY_HEIGHT", REPLAY_HEIGHTS, _spin_and_steps)
 
 
+# The alternatives of `pipeline.deanimate` that each lowered the val step-1 error (the interval below zero, or
+# nearly) while the rule kept the configured value, their step-20 intervals holding zero: measured together.
+STEP1_ALTERNATIVES = {"LAUNCH_VELOCITY": "rolled", "BOUNCE_SPIN": "fitted", "REPLAY_FIT": "fitted",
+                      "REPLAY_HEIGHT": "replay"}
+
+
+def step1_together(params: dict, settings) -> dict:
+    """Ours with every STEP1_ALTERNATIVES value set at once ("together") against the configured values: the spin
+    errors at t+q and the position errors, each setting."""
+    return module_variants(params, settings, "pipeline.deanimate", {"configured": {}, "together": STEP1_ALTERNATIVES},
+                           "step1_together", _spin_and_steps)
+
+
 def wall_iterations(params: dict, settings, values=(0, 1, 2, 3)) -> dict:
     """Ours with each `pipeline.deanimate.WALL_ITERATIONS` (0: the velocity before the bounce as restitution says,
     not rescaled to the one seen): the spin error at t+q and the position errors, each setting."""
@@ -595,7 +621,7 @@ ONLY = {"calibrate": calibration, "spin": spin_choice, "ablation": ablation, "sl
         "replay_start": replay_start, "launch_share": launch_share, "wall_spin": wall_spin,
         "wall_iterations": wall_iterations, "wall_or_collision": wall_or_collision, "early_bounce": early_bounce,
         "launch_velocity": launch_velocity, "bounce_spin": bounce_spin, "replay_fit": replay_fit,
-        "replay_height": replay_height,
+        "replay_height": replay_height, "step1_together": step1_together,
         "spynet": lambda params, settings: {"settings": spynet_runs(params, settings, spynet_variants(params))},
         "spynet_floor": lambda params, settings: {"settings": spynet_floor(params, settings)},
         "spynet_levels": lambda params, settings: {"settings": spynet_levels(params, settings)}}

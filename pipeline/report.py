@@ -676,6 +676,8 @@ def choices_section(params: dict, res, published: dict) -> list[str]:
              ("replay_fit", f"`REPLAY_FIT` {REPLAY_FIT} (pipeline/deanimate.py", "", (P1, P20)),
              ("replay_height", f"`REPLAY_HEIGHT` {REPLAY_HEIGHT} (pipeline/deanimate.py", "",
               (P1, ("velocity_1", "velocity error at step 1 (px/frame)", 3), P20)),
+             ("step1_together", "`STEP1_ALTERNATIVES` together, the alternatives above that each lowered step 1 "
+              "(experiments/choices.py", "", (P1, ("velocity_1", "velocity error at step 1 (px/frame)", 3), P20)),
              ("launch_share", f"`LAUNCH_SHARE` {LAUNCH_SHARE} (pipeline/evidence.py", "share",
               (("label_accuracy", "label accuracy", 3), P20)))
     for entry, constant, unit, keys in swept:  # a module constant's val sweep (experiments.choices.module_constant)

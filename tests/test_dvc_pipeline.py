@@ -251,7 +251,7 @@ def test_the_choices_experiment_measures_on_val(repo):
         from pipeline.deanimate import PARTS
         sweeps = ("sliding_band", "accel_sd", "bounce_frames", "bounce_iterations", "spin_braking", "through",
                   "replay_start", "launch_share", "wall_spin", "wall_iterations", "wall_or_collision", "early_bounce",
-                  "launch_velocity", "bounce_spin", "replay_fit", "replay_height")
+                  "launch_velocity", "bounce_spin", "replay_fit", "replay_height", "step1_together")
         for entry in sweeps:
             values = set(next(iter(out[entry]["settings"].values())))
             assert set(out[entry]["paired"]) < values and len(out[entry]["paired"]) == len(values) - 1, entry
@@ -283,7 +283,7 @@ def test_the_choices_experiment_measures_on_val(repo):
                                  ("wall_iterations", WALL_ITERATIONS), ("wall_or_collision", WALL_OR_COLLISION),
                                  ("early_bounce", EARLY_BOUNCE), ("launch_velocity", LAUNCH_VELOCITY),
                                  ("bounce_spin", BOUNCE_SPIN), ("replay_fit", REPLAY_FIT),
-                                 ("replay_height", REPLAY_HEIGHT)):
+                                 ("replay_height", REPLAY_HEIGHT), ("step1_together", "configured")):
                 assert np.isclose(out[entry]["settings"][s][str(value)]["position_20"], ours, rtol=1e-9), entry
             assert 0 <= out["evidence"][s]["launch_share"] <= 1
         for r in (out["detector_inputs"][s]["farneback"] for s in settings):
